@@ -1,0 +1,99 @@
+//! Message types of the rescue-grasp pipeline.
+//!
+//! Every type here is a shared-memory contract between processes (and other languages):
+//!
+//! - `#[repr(C)]`, [`bytemuck::Pod`] (no padding, every bit pattern valid, no pointers, no heap)
+//!   and iceoryx2 [`ZeroCopySend`](iceoryx2::prelude::ZeroCopySend);
+//! - an explicit, versioned type name (`rescue_grasp/<Type>/v<N>`), exposed as
+//!   [`Message::TYPE_NAME`] and used by iceoryx2 to refuse a peer with another layout;
+//! - fixed capacity: variable-length content is a count plus a fixed array;
+//! - every scalar's unit is in its name or doc comment, every pose names its frames
+//!   (`world_from_camera` maps camera coordinates into the world frame, read right to left).
+//!
+//! Enumerations travel as `u32` with a typed accessor, so that a peer sending an unknown value
+//! yields an error instead of undefined behaviour.
+//!
+//! Changing a field's type, order or meaning requires bumping the type's version; the layout
+//! tests in `tests/layout.rs` pin sizes and offsets so that this cannot happen by accident.
+#![warn(missing_docs)]
+
+mod depth_frame;
+mod fixed_string;
+mod geometry;
+mod grasp_candidates;
+mod header;
+mod joint_state;
+mod joint_trajectory;
+mod label_frame;
+mod operator_command;
+mod probe;
+mod process_health;
+mod segment_table;
+mod voxel_block_batch;
+
+pub use depth_frame::{DepthFrame, MAX_DEPTH_HEIGHT, MAX_DEPTH_PIXELS, MAX_DEPTH_WIDTH};
+pub use fixed_string::{FixedStringError, FrameId, Name, Text};
+pub use geometry::{CameraIntrinsics, Pose};
+pub use grasp_candidates::{GraspCandidate, GraspCandidates, MAX_GRASP_CANDIDATES};
+pub use header::{Header, now_ns};
+pub use joint_state::{JointState, MAX_JOINTS};
+pub use joint_trajectory::{JointTrajectory, MAX_TRAJECTORY_POINTS, TrajectoryPoint};
+pub use label_frame::LabelFrame;
+pub use operator_command::{OperatorCommand, OperatorCommandKind};
+pub use probe::ProbeSample;
+pub use process_health::{HealthState, ProcessHealth};
+pub use segment_table::{MAX_SEGMENTS, SegmentInfo, SegmentTable};
+pub use voxel_block_batch::{
+    BLOCK_EDGE_VOXELS, MAX_BLOCKS_PER_BATCH, VOXELS_PER_BLOCK, Voxel, VoxelBlock, VoxelBlockBatch,
+};
+
+/// A value of an enumeration field that this version does not know.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnknownEnumValue {
+    /// Name of the field, e.g. `OperatorCommand.kind`.
+    pub field: &'static str,
+    /// The raw value received.
+    pub value: u32,
+}
+
+impl core::fmt::Display for UnknownEnumValue {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "unknown value {} in field {}", self.value, self.field)
+    }
+}
+
+impl std::error::Error for UnknownEnumValue {}
+
+/// A pipeline message: a zero-copy payload with a common [`Header`].
+///
+/// # Safety contract (upheld by the derive set on every implementor)
+/// Implementors are `#[repr(C)]` and [`bytemuck::Pod`], so a sample loaned from shared memory
+/// may be used without initialisation: whatever bytes it holds form a valid value.
+pub trait Message:
+    iceoryx2::prelude::ZeroCopySend + bytemuck::Pod + core::fmt::Debug + Send + Sync + 'static
+{
+    /// The versioned type name, identical to the iceoryx2 `type_name` of the type.
+    const TYPE_NAME: &'static str;
+
+    /// The common header.
+    fn header(&self) -> &Header;
+
+    /// The common header, mutable.
+    fn header_mut(&mut self) -> &mut Header;
+}
+
+/// Implements [`Message`] for a type with a `header: Header` field and the given type name.
+macro_rules! impl_message {
+    ($ty:ty, $name:literal) => {
+        impl $crate::Message for $ty {
+            const TYPE_NAME: &'static str = $name;
+            fn header(&self) -> &$crate::Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut $crate::Header {
+                &mut self.header
+            }
+        }
+    };
+}
+pub(crate) use impl_message;
