@@ -231,6 +231,18 @@ impl TopicConfig {
     }
 }
 
+/// QoS of the heartbeat topics `health/<name>` (fixed, not configurable: the supervisor and
+/// every process must agree on it). The last heartbeat is kept for late subscribers.
+pub fn health_topic_config() -> TopicConfig {
+    TopicConfig {
+        history: 1,
+        subscriber_buffer: 4,
+        max_publishers: 2,
+        max_subscribers: 4,
+        ..TopicConfig::with_type("rescue_grasp/ProcessHealth/v1")
+    }
+}
+
 /// When a process is restarted after it exited.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
 #[serde(rename_all = "kebab-case")]

@@ -38,8 +38,21 @@ pub mod testing;
 
 pub use config::{ConfigError, LoadedConfig, PipelineConfig, ProcessSpec, TopicConfig};
 pub use error::TransportError;
-pub use ports::{Input, Loan, Publisher, Sample, Subscriber};
+pub use ports::{Input, Loan, Publisher, Sample, Subscriber, open_publisher, open_subscriber};
 pub use runtime::{ExitReason, Flow, Runtime, Wake, shutdown_requested};
+
+/// Sets up `tracing` output for a process: stderr, `RUST_LOG` filter (default `info`),
+/// colours only on a terminal (under the supervisor, output goes through a pipe).
+pub fn init_logging() {
+    use std::io::IsTerminal;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .try_init();
+}
 
 /// The iceoryx2 service flavour of the pipeline: inter-process, shared memory.
 pub type IoxService = iceoryx2::service::ipc::Service;

@@ -88,6 +88,30 @@ impl<T: Message> TopicServices<T> {
     }
 }
 
+/// Opens a subscriber on an explicit service (for tools such as the supervisor that are not a
+/// pipeline process); `topic` is used in errors only.
+pub fn open_subscriber<T: Message>(
+    node: &Node<IoxService>,
+    topic: &str,
+    service: &str,
+    config: &TopicConfig,
+) -> Result<Subscriber<T>, TransportError> {
+    Subscriber::new(
+        &TopicServices::open(node, topic, service, config)?,
+        Arc::new(AtomicU64::new(0)),
+    )
+}
+
+/// Opens a publisher on an explicit service (for tools); `topic` is used in errors only.
+pub fn open_publisher<T: Message>(
+    node: &Node<IoxService>,
+    topic: &str,
+    service: &str,
+    config: &TopicConfig,
+) -> Result<Publisher<T>, TransportError> {
+    Publisher::new(&TopicServices::open(node, topic, service, config)?)
+}
+
 /// A typed publisher of one topic.
 ///
 /// Each sent sample gets the next per-publisher sequence number and wakes the subscribers'

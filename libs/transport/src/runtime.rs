@@ -11,7 +11,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::waitset::WaitSetRunResult;
 use shared_types::{HealthState, Message, Name, ProcessHealth, Text};
 
-use crate::config::{LoadedConfig, TopicConfig};
+use crate::config::LoadedConfig;
 use crate::ports::{Input, Publisher, Subscriber, TopicServices};
 use crate::{ENV_PIPELINE_CONFIG, ENV_PROCESS_NAME, IoxService, TransportError};
 
@@ -53,9 +53,32 @@ impl Wake {
     }
 }
 
+static TERMINATION: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+static SIGNALS: std::sync::Once = std::sync::Once::new();
+
+/// Installs the SIGTERM/SIGINT handling of the process (idempotent).
+///
+/// iceoryx2's own handler is installed first (it wakes a waiting WaitSet), then ours, which
+/// chains to it and sets a flag that nothing resets. iceoryx2's flag is consumed by whichever
+/// iceoryx2 call looks at it first, so the loop relies on ours.
+fn install_signal_handling() {
+    SIGNALS.call_once(|| {
+        let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
+        for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+            // SAFETY: the action only stores to an atomic, which is async-signal-safe.
+            let r = unsafe {
+                signal_hook::low_level::register(sig, || TERMINATION.store(true, Ordering::SeqCst))
+            };
+            if let Err(e) = r {
+                tracing::error!("cannot install the handler of signal {sig}: {e}");
+            }
+        }
+    });
+}
+
 /// True once SIGTERM or SIGINT has arrived; long computations check it between steps.
 pub fn shutdown_requested() -> bool {
-    iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+    TERMINATION.load(Ordering::SeqCst)
 }
 
 /// One process's connection to the pipeline.
@@ -97,14 +120,9 @@ impl Runtime {
 
     /// Joins the pipeline `config` as the process `name`.
     pub fn new(config: LoadedConfig, name: &str) -> Result<Self, TransportError> {
+        install_signal_handling();
         let node = crate::create_node(&config.config.pipeline, name)?;
-        let health_topic = TopicConfig {
-            history: 1,
-            subscriber_buffer: 4,
-            max_publishers: 2,
-            max_subscribers: 4,
-            ..TopicConfig::with_type(ProcessHealth::TYPE_NAME)
-        };
+        let health_topic = crate::config::health_topic_config();
         let health_service = config.config.health_service_name(name);
         let services = TopicServices::<ProcessHealth>::open(
             &node,
@@ -293,10 +311,12 @@ impl Runtime {
                     )
                     .map_err(|e| waitset_err("wait failed", &e))?
             };
-            if matches!(
-                result,
-                WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
-            ) {
+            if shutdown_requested()
+                || matches!(
+                    result,
+                    WaitSetRunResult::TerminationRequest | WaitSetRunResult::Interrupt
+                )
+            {
                 self.set_state(HealthState::Stopping, "termination requested");
                 self.heartbeat()?;
                 return Ok(ExitReason::Signal);
