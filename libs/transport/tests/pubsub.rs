@@ -8,6 +8,9 @@ use std::time::Duration;
 
 use shared_types::{DepthFrame, Message, ProbeSample};
 use transport::testing::{TestPipeline, wait_for};
+
+mod common;
+use common::fill_frame;
 use transport::{Flow, Runtime, TransportError};
 
 const BODY: &str = r#"
@@ -20,22 +23,6 @@ type = "rescue_grasp/ProbeSample/v1"
 "#;
 
 const FRAMES: u64 = 20;
-
-fn fill_frame(f: &mut DepthFrame, seq: u64) {
-    f.width = 640;
-    f.height = 480;
-    f.depth_scale_m = 0.001;
-    f.intrinsics.fx = 615.0;
-    f.intrinsics.fy = 615.5;
-    f.intrinsics.cx = 320.25;
-    f.intrinsics.cy = 240.75;
-    f.world_from_camera.translation_m = [0.1, -0.2, 0.3 + seq as f64];
-    f.header.stamp_ns = 1_700_000_000_000_000_000 + seq;
-    f.header.frame_id = shared_types::FrameId::new("camera_optical").unwrap();
-    for (i, p) in f.depth_mut().iter_mut().enumerate() {
-        *p = ((i as u64 * 7 + seq) % 65_521) as u16;
-    }
-}
 
 /// Child role: publishes `FRAMES` depth frames once a subscriber is there, then exits.
 #[test]
