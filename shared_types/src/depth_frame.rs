@@ -37,7 +37,7 @@ pub struct DepthFrame {
     pub pixels: [u16; MAX_DEPTH_PIXELS],
 }
 
-impl_message!(DepthFrame, "rescue_grasp/DepthFrame/v1");
+impl_message!(DepthFrame, "rescue_grasp/DepthFrame/v1", trailing: pixels, |s| s.pixel_count());
 
 impl DepthFrame {
     /// Number of meaningful pixels, `width * height`, clamped to the capacity.

@@ -68,7 +68,7 @@ pub struct GraspCandidates {
     pub candidates: [GraspCandidate; MAX_GRASP_CANDIDATES],
 }
 
-impl_message!(GraspCandidates, "rescue_grasp/GraspCandidates/v1");
+impl_message!(GraspCandidates, "rescue_grasp/GraspCandidates/v1", trailing: candidates, |s| s.candidate_count as usize);
 
 impl GraspCandidates {
     /// The valid candidates, best first.

@@ -41,7 +41,7 @@ pub struct JointTrajectory {
     pub points: [TrajectoryPoint; MAX_TRAJECTORY_POINTS],
 }
 
-impl_message!(JointTrajectory, "rescue_grasp/JointTrajectory/v1");
+impl_message!(JointTrajectory, "rescue_grasp/JointTrajectory/v1", trailing: points, |s| s.point_count as usize);
 
 impl JointTrajectory {
     /// The valid points.

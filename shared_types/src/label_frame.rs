@@ -30,7 +30,7 @@ pub struct LabelFrame {
     pub labels: [u16; MAX_DEPTH_PIXELS],
 }
 
-impl_message!(LabelFrame, "rescue_grasp/LabelFrame/v1");
+impl_message!(LabelFrame, "rescue_grasp/LabelFrame/v1", trailing: labels, |s| s.width as usize * s.height as usize);
 
 impl LabelFrame {
     /// The meaningful labels, `width * height` of them.

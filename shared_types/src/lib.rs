@@ -25,9 +25,11 @@ mod header;
 mod joint_state;
 mod joint_trajectory;
 mod label_frame;
+pub mod layout;
 mod operator_command;
 mod probe;
 mod process_health;
+mod registry;
 mod segment_table;
 mod voxel_block_batch;
 
@@ -42,6 +44,7 @@ pub use label_frame::LabelFrame;
 pub use operator_command::{OperatorCommand, OperatorCommandKind};
 pub use probe::ProbeSample;
 pub use process_health::{HealthState, ProcessHealth};
+pub use registry::{MESSAGE_TYPE_NAMES, MessageVisitor, visit_message_type};
 pub use segment_table::{MAX_SEGMENTS, SegmentInfo, SegmentTable};
 pub use voxel_block_batch::{
     BLOCK_EDGE_VOXELS, MAX_BLOCKS_PER_BATCH, VOXELS_PER_BLOCK, Voxel, VoxelBlock, VoxelBlockBatch,
@@ -80,9 +83,24 @@ pub trait Message:
 
     /// The common header, mutable.
     fn header_mut(&mut self) -> &mut Header;
+
+    /// Bytes of the value that carry information: the whole struct, or for a type ending in
+    /// a fixed-capacity array of which only a prefix is valid, the bytes up to the end of that
+    /// prefix. Recordings store this many bytes; the rest of the struct reads as zero.
+    fn wire_len(&self) -> usize {
+        core::mem::size_of::<Self>()
+    }
+
+    /// The meaningful bytes, `wire_len()` of them.
+    fn wire_bytes(&self) -> &[u8] {
+        &bytemuck::bytes_of(self)[..self.wire_len().min(core::mem::size_of::<Self>())]
+    }
 }
 
 /// Implements [`Message`] for a type with a `header: Header` field and the given type name.
+///
+/// `impl_message!(Type, "name", trailing: field, count)` declares that only the first
+/// `count(self)` elements of the last field `field` are meaningful (see [`Message::wire_len`]).
 macro_rules! impl_message {
     ($ty:ty, $name:literal) => {
         impl $crate::Message for $ty {
@@ -92,6 +110,23 @@ macro_rules! impl_message {
             }
             fn header_mut(&mut self) -> &mut $crate::Header {
                 &mut self.header
+            }
+        }
+    };
+    ($ty:ty, $name:literal, trailing: $field:ident, $count:expr) => {
+        impl $crate::Message for $ty {
+            const TYPE_NAME: &'static str = $name;
+            fn header(&self) -> &$crate::Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut $crate::Header {
+                &mut self.header
+            }
+            fn wire_len(&self) -> usize {
+                let count: fn(&$ty) -> usize = $count;
+                let element = core::mem::size_of_val(&self.$field[0]);
+                let capacity = self.$field.len();
+                core::mem::offset_of!($ty, $field) + element * count(self).min(capacity)
             }
         }
     };

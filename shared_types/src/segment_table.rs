@@ -41,7 +41,7 @@ pub struct SegmentTable {
     pub segments: [SegmentInfo; MAX_SEGMENTS],
 }
 
-impl_message!(SegmentTable, "rescue_grasp/SegmentTable/v1");
+impl_message!(SegmentTable, "rescue_grasp/SegmentTable/v1", trailing: segments, |s| s.segment_count as usize);
 
 impl SegmentTable {
     /// The valid entries.

@@ -69,7 +69,7 @@ pub struct VoxelBlockBatch {
     pub blocks: [VoxelBlock; MAX_BLOCKS_PER_BATCH],
 }
 
-impl_message!(VoxelBlockBatch, "rescue_grasp/VoxelBlockBatch/v1");
+impl_message!(VoxelBlockBatch, "rescue_grasp/VoxelBlockBatch/v1", trailing: blocks, |s| s.block_count as usize);
 
 impl VoxelBlockBatch {
     /// The valid blocks.

@@ -162,3 +162,66 @@ fn depth_frame_validation_and_views() {
     f.depth_scale_m = f32::NAN;
     assert!(f.validate().is_err());
 }
+
+/// Every layout description covers its struct exactly: fields in offset order, contiguous,
+/// no padding, sizes adding up. A field missing from a `describe!` list fails here.
+fn check_description(layout: &shared_types::layout::TypeLayout) {
+    use shared_types::layout::FieldType;
+    let mut end = 0;
+    for f in &layout.fields {
+        assert_eq!(
+            f.offset, end,
+            "{}: field {} does not start where the previous ended",
+            layout.type_name, f.name
+        );
+        end = f.offset + f.size;
+        if let FieldType::Struct { layout: inner } = &f.ty {
+            assert_eq!(inner.size, f.size);
+            check_description(inner);
+        }
+    }
+    assert_eq!(
+        end, layout.size,
+        "{}: fields do not cover the struct",
+        layout.type_name
+    );
+}
+
+struct CheckDescription;
+impl MessageVisitor for CheckDescription {
+    type Output = (String, usize);
+    fn visit<T: Message + shared_types::layout::Describe>(self) -> Self::Output {
+        let layout = T::layout();
+        assert_eq!(layout.type_name, T::TYPE_NAME);
+        check_description(&layout);
+        (layout.type_name.to_string(), layout.size)
+    }
+}
+
+#[test]
+fn layout_descriptions_cover_every_message_exactly() {
+    for name in MESSAGE_TYPE_NAMES {
+        let (got, size) = visit_message_type(name, CheckDescription).expect("registered");
+        assert_eq!(&got, name);
+        assert!(size > 0);
+    }
+    assert!(visit_message_type("rescue_grasp/Nope/v1", CheckDescription).is_none());
+    let json = shared_types::layout::layout_json::<DepthFrame>();
+    assert!(json.contains(r#""name":"pixels","offset":152"#), "{json}");
+}
+
+#[test]
+fn wire_len_stops_after_the_valid_prefix() {
+    let mut f: Box<DepthFrame> = bytemuck::zeroed_box();
+    f.width = 640;
+    f.height = 480;
+    assert_eq!(f.wire_len(), 152 + 2 * 640 * 480);
+    f.width = 5000; // nonsense from a foreign writer: clamped to the capacity
+    assert_eq!(f.wire_len(), size_of::<DepthFrame>());
+    let mut t: Box<SegmentTable> = bytemuck::zeroed_box();
+    t.segment_count = 3;
+    assert_eq!(t.wire_len(), 56 + 3 * 48);
+    let h = ProcessHealth::default();
+    assert_eq!(h.wire_len(), size_of::<ProcessHealth>());
+    assert_eq!(h.wire_bytes().len(), 248);
+}
