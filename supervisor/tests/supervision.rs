@@ -186,21 +186,48 @@ fn crash_loop_backs_off_then_ends_failed_while_the_supervisor_and_others_stay_up
     assert_eq!(crashy.last_exit.as_deref(), Some("exit code 3"));
     assert!(crashy.detail.contains("restart budget"), "{crashy:?}");
     assert_eq!(crashy.pid, None);
-    // Back-off grows: the time between starts increases (25, 50, 100, 200 ms + run time).
+    // Back-off grows: the delay from each exit to the next start is at least the back-off
+    // step (25, 50, 100, 200 ms); lower bounds only, the machine may be loaded.
     let text = std::fs::read_to_string(&starts).unwrap();
     let _ = std::fs::remove_file(&starts);
-    let times: Vec<u64> = text
+    let events: Vec<(String, u64)> = text
         .lines()
-        .map(|l| l.split(' ').nth(2).unwrap().parse().unwrap())
+        .map(|l| {
+            let f: Vec<&str> = l.split(' ').collect();
+            (f[0].to_string(), f[3].parse().unwrap())
+        })
         .collect();
-    assert_eq!(times.len(), 5, "1 start + 4 restarts: {text}");
-    let gaps: Vec<u64> = times.windows(2).map(|w| w[1] - w[0]).collect();
-    for w in gaps.windows(2) {
+    let starts_at: Vec<u64> = events
+        .iter()
+        .filter(|e| e.0 == "start")
+        .map(|e| e.1)
+        .collect();
+    let exits_at: Vec<u64> = events
+        .iter()
+        .filter(|e| e.0 == "exit")
+        .map(|e| e.1)
+        .collect();
+    assert_eq!(starts_at.len(), 5, "1 start + 4 restarts: {text}");
+    assert_eq!(
+        exits_at.len(),
+        5,
+        "every instance exited on purpose: {text}"
+    );
+    let delays_ms: Vec<f64> = (0..4)
+        .map(|i| (starts_at[i + 1] - exits_at[i]) as f64 / 1e6)
+        .collect();
+    for (i, d) in delays_ms.iter().enumerate() {
+        let backoff = 25.0 * f64::from(1u32 << i);
         assert!(
-            w[1] > w[0] + 15_000_000,
-            "back-off must grow: gaps {gaps:?} ns"
+            *d >= backoff,
+            "restart {} came after {d:.1} ms, before its back-off of {backoff} ms: {delays_ms:?}",
+            i + 1
         );
     }
+    assert!(
+        delays_ms[3] > delays_ms[0] + 100.0,
+        "back-off must grow: {delays_ms:?} ms"
+    );
     // The rest is untouched and the supervisor still answers.
     let a = sup.process("a");
     assert_eq!(

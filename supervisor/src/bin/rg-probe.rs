@@ -30,7 +30,8 @@ struct Args {
     /// Exit code used with --exit-after-ms.
     #[arg(long, default_value_t = 3)]
     exit_code: u8,
-    /// Append "<start_count> <pid> <unix_ns>" to this file at every start.
+    /// Append "start <start_count> <pid> <unix_ns>" to this file at every start, and
+    /// "exit <start_count> <pid> <unix_ns>" before an exit on purpose.
     #[arg(long)]
     starts_log: Option<PathBuf>,
 }
@@ -47,19 +48,23 @@ fn main() -> anyhow::Result<()> {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(1);
-    if let Some(path) = &args.starts_log {
-        let mut f = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-            .with_context(|| format!("opening {}", path.display()))?;
-        writeln!(
-            f,
-            "{start_count} {} {}",
-            std::process::id(),
-            shared_types::now_ns()
-        )?;
-    }
+    let log_event = |event: &str| -> anyhow::Result<()> {
+        if let Some(path) = &args.starts_log {
+            let mut f = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(path)
+                .with_context(|| format!("opening {}", path.display()))?;
+            writeln!(
+                f,
+                "{event} {start_count} {} {}",
+                std::process::id(),
+                shared_types::now_ns()
+            )?;
+        }
+        Ok(())
+    };
+    log_event("start")?;
     let rt = Runtime::from_env("probe").context("joining the pipeline")?;
     let publisher = args
         .topic
@@ -89,6 +94,7 @@ fn main() -> anyhow::Result<()> {
                 "exiting on purpose with code {} (--exit-after-ms)",
                 args.exit_code
             );
+            log_event("exit")?;
             std::process::exit(i32::from(args.exit_code));
         }
         if let Some(p) = &publisher {
