@@ -237,17 +237,54 @@ impl<T: Message> Loan<'_, T> {
     /// Stamps the sequence number, delivers the sample and wakes the subscribers.
     /// Returns the sample's sequence number.
     pub fn send(mut self) -> Result<u64, TransportError> {
-        let p = self.publisher;
-        let seq = p.next_sequence.get();
+        let seq = self.publisher.next_sequence.get();
         self.sample.payload_mut().header_mut().sequence = seq;
+        self.deliver()?;
+        Ok(seq)
+    }
+
+    /// Delivers the sample with its header exactly as written (the sequence number too) and
+    /// wakes the subscribers. For replaying recorded data, where downstream must see the
+    /// original sequence numbers; a live publisher uses [`Loan::send`].
+    pub fn send_as_recorded(self) -> Result<u64, TransportError> {
+        let seq = self.header().sequence;
+        self.deliver()?;
+        Ok(seq)
+    }
+
+    /// Fills the sample from recorded wire bytes (see [`Message::wire_bytes`]): the bytes
+    /// are copied to the start of the payload and the rest is zeroed. Fails when `bytes` is
+    /// longer than the type.
+    pub fn fill_from_wire(&mut self, bytes: &[u8]) -> Result<(), TransportError> {
+        let topic = &self.publisher.topic;
+        let dst = bytemuck::bytes_of_mut(self.sample.payload_mut());
+        if bytes.len() > dst.len() {
+            return Err(TransportError::Port {
+                topic: topic.clone(),
+                operation: "fill from wire bytes",
+                message: format!(
+                    "{} bytes do not fit {} ({} bytes)",
+                    bytes.len(),
+                    T::TYPE_NAME,
+                    dst.len()
+                ),
+            });
+        }
+        dst[..bytes.len()].copy_from_slice(bytes);
+        dst[bytes.len()..].fill(0);
+        Ok(())
+    }
+
+    fn deliver(self) -> Result<(), TransportError> {
+        let p = self.publisher;
         self.sample
             .send()
             .map_err(|e| port_err(&p.topic, "send", e))?;
-        p.next_sequence.set(seq + 1);
+        p.next_sequence.set(p.next_sequence.get() + 1);
         p.notifier
             .notify()
             .map_err(|e| port_err(&p.topic, "notify", e))?;
-        Ok(seq)
+        Ok(())
     }
 }
 
@@ -269,7 +306,10 @@ pub struct Subscriber<T: Message> {
     subscriber: IoxSubscriber<IoxService, T, ()>,
     listener: Listener<IoxService>,
     last_sequence: std::cell::RefCell<HashMap<iceoryx2::identifiers::UniquePublisherId, u64>>,
-    dropped: Arc<AtomicU64>,
+    /// Samples lost on this subscriber.
+    dropped: Cell<u64>,
+    /// The process-wide count this subscriber also adds to (reported in the heartbeat).
+    process_dropped: Arc<AtomicU64>,
 }
 
 impl<T: Message> core::fmt::Debug for Subscriber<T> {
@@ -304,7 +344,8 @@ impl<T: Message> Subscriber<T> {
             subscriber,
             listener,
             last_sequence: Default::default(),
-            dropped,
+            dropped: Cell::new(0),
+            process_dropped: dropped,
         })
     }
 
@@ -330,10 +371,15 @@ impl<T: Message> Subscriber<T> {
         Ok(latest)
     }
 
-    /// Samples this subscriber has seen missing (sequence gaps) so far, all topics of the
-    /// process counted together.
+    /// Samples this subscriber has seen missing (sequence gaps within one publisher's
+    /// stream: lost to overflow or never delivered) so far.
     pub fn dropped(&self) -> u64 {
-        self.dropped.load(Ordering::Relaxed)
+        self.dropped.get()
+    }
+
+    /// The topic key.
+    pub fn topic(&self) -> &str {
+        &self.topic
     }
 
     fn track(&self, publisher: iceoryx2::identifiers::UniquePublisherId, seq: u64) {
@@ -341,7 +387,9 @@ impl<T: Message> Subscriber<T> {
         if let Some(last) = map.insert(publisher, seq)
             && seq > last + 1
         {
-            self.dropped.fetch_add(seq - last - 1, Ordering::Relaxed);
+            let lost = seq - last - 1;
+            self.dropped.set(self.dropped.get() + lost);
+            self.process_dropped.fetch_add(lost, Ordering::Relaxed);
         }
         // Publishers come and go with restarts; forget the oldest ones beyond a bound.
         if map.len() > 64 {

@@ -187,7 +187,12 @@ impl Runtime {
 
     /// Sets the state reported in the heartbeat, with a human-readable detail.
     pub fn set_state(&self, state: HealthState, detail: &str) {
-        if state != self.state.get() || *self.detail.borrow() != detail {
+        // Log transitions, and new details of a fault; a running process's detail (progress
+        // counters) changes too often to log.
+        let changed = state != self.state.get();
+        let new_fault = matches!(state, HealthState::Faulted | HealthState::Degraded)
+            && *self.detail.borrow() != detail;
+        if changed || new_fault {
             match state {
                 HealthState::Faulted | HealthState::Degraded => {
                     tracing::warn!(process = %self.name, ?state, detail, "health changed")

@@ -106,3 +106,29 @@ pub fn wait_for<T>(
 pub fn exists(path: &Path) -> bool {
     path.exists()
 }
+
+/// A binary of another workspace package (e.g. `supervisor`, `rg-probe`) in the same target
+/// folder as the running test. `cargo test --workspace` builds every package's binaries
+/// before running tests; when only one package is tested, the binary must have been built
+/// before, and this says which command does it.
+pub fn workspace_binary(name: &str, package: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    // target/<profile>/deps/<test> -> target/<profile>
+    let dir = exe
+        .parent()
+        .and_then(|d| {
+            if d.ends_with("deps") {
+                d.parent()
+            } else {
+                Some(d)
+            }
+        })
+        .expect("target folder");
+    let path = dir.join(name);
+    assert!(
+        path.is_file(),
+        "{} is missing: run `cargo build -p {package}` (or `cargo test --workspace`, which builds it) first",
+        path.display()
+    );
+    path
+}

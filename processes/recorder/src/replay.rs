@@ -1,0 +1,124 @@
+//! Reading a recording back for `recorder replay`: the raw channels' messages in file order
+//! (= receive order) with their times.
+
+use std::collections::BTreeMap;
+use std::ops::ControlFlow;
+use std::path::Path;
+
+use mcap::records::Record;
+
+use crate::info::InfoError;
+use crate::scan::scan;
+use crate::writer::RAW_MESSAGE_ENCODING;
+
+/// A raw channel of a recording.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ReplayChannel {
+    /// MCAP topic.
+    pub topic: String,
+    /// Topic key in the pipeline file.
+    pub key: String,
+    /// Message type name.
+    pub type_name: String,
+}
+
+/// One recorded message.
+#[derive(Debug)]
+pub struct ReplayMessage<'a> {
+    /// Index into the channels returned by [`channels`].
+    pub channel: usize,
+    /// Receive time when recorded, ns.
+    pub log_time_ns: u64,
+    /// Capture time, ns.
+    pub publish_time_ns: u64,
+    /// The wire bytes.
+    pub data: &'a [u8],
+}
+
+/// The raw channels of the file, and the reason for every channel that cannot be replayed.
+pub fn channels(map: &[u8], path: &Path) -> Result<(Vec<ReplayChannel>, Vec<String>), InfoError> {
+    let mut schemas: BTreeMap<u16, String> = BTreeMap::new();
+    let mut found: BTreeMap<u16, ReplayChannel> = BTreeMap::new();
+    let mut refused = Vec::new();
+    let end = scan(map, |_, r| {
+        match r {
+            Record::Schema { header, .. } => {
+                schemas.insert(header.id, header.name.clone());
+            }
+            Record::Channel(c) if !found.contains_key(&c.id) => {
+                if c.message_encoding != RAW_MESSAGE_ENCODING {
+                    if !c.metadata.contains_key("derived_from") {
+                        refused.push(format!(
+                            "{}: message encoding `{}` (replay republishes only `{RAW_MESSAGE_ENCODING}` channels written by the recorder)",
+                            c.topic, c.message_encoding
+                        ));
+                    }
+                } else if let (Some(key), Some(ty)) =
+                    (c.metadata.get("topic_key"), schemas.get(&c.schema_id))
+                {
+                    found.insert(
+                        c.id,
+                        ReplayChannel {
+                            topic: c.topic.clone(),
+                            key: key.clone(),
+                            type_name: ty.clone(),
+                        },
+                    );
+                } else {
+                    refused.push(format!(
+                        "{}: raw channel without topic_key metadata or schema",
+                        c.topic
+                    ));
+                }
+            }
+            Record::DataEnd(_) => return ControlFlow::Break(()),
+            _ => {}
+        }
+        ControlFlow::Continue(())
+    });
+    if let Some(e) = end.error
+        && found.is_empty()
+    {
+        return Err(InfoError::Invalid {
+            path: path.to_path_buf(),
+            message: e,
+        });
+    }
+    refused.dedup();
+    Ok((found.into_values().collect(), refused))
+}
+
+/// Calls `f` for every message of the raw channels `channels` (as returned by [`channels`]),
+/// in file order, until it breaks. Returns why reading stopped early, if the file is damaged.
+pub fn for_each_message(
+    map: &[u8],
+    channels: &[ReplayChannel],
+    mut f: impl FnMut(ReplayMessage<'_>) -> ControlFlow<()>,
+) -> Option<String> {
+    let mut index: BTreeMap<u16, usize> = BTreeMap::new();
+    let end = scan(map, |_, r| {
+        match r {
+            Record::Channel(c) => {
+                if let Some(i) = channels.iter().position(|ch| {
+                    ch.topic == c.topic && c.message_encoding == RAW_MESSAGE_ENCODING
+                }) {
+                    index.insert(c.id, i);
+                }
+            }
+            Record::Message { header, data } => {
+                if let Some(&channel) = index.get(&header.channel_id) {
+                    return f(ReplayMessage {
+                        channel,
+                        log_time_ns: header.log_time,
+                        publish_time_ns: header.publish_time,
+                        data,
+                    });
+                }
+            }
+            Record::DataEnd(_) => return ControlFlow::Break(()),
+            _ => {}
+        }
+        ControlFlow::Continue(())
+    });
+    end.error.filter(|_| !end.finished)
+}

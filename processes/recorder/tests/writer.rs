@@ -1,0 +1,247 @@
+//! The recording writer on plain data: independent readers, chunk age, rotation, repair,
+//! full disk.
+
+mod common;
+
+use std::ops::ControlFlow;
+use std::time::Duration;
+
+use common::*;
+use recorder::config::{Compression, RecorderConfig};
+use recorder::writer::Recording;
+
+#[test]
+fn python_mcap_and_foxglove_read_the_recording() {
+    for compression in [Compression::Zstd, Compression::Lz4, Compression::None] {
+        let dir = Scratch::new("py");
+        let cfg = RecorderConfig {
+            compression,
+            ..config()
+        };
+        let mut rec = Recording::create(&dir.0, "test", "unit", cfg, channels()).unwrap();
+        write_synthetic(&mut rec, 5);
+        rec.add_dropped(0, 2);
+        let files = rec.finish().unwrap();
+        assert_eq!(files.len(), 1);
+        let out = python_check(&[
+            files[0].to_str().unwrap(),
+            "--expect",
+            "/depth=5",
+            "--expect",
+            "/labels=5",
+            "--expect",
+            "/health/camera_ingest=5",
+            "--expect",
+            "/depth/image=5",
+            "--expect",
+            "/depth/tf=5",
+            "--expect",
+            "/depth/calibration=5",
+            "--expect",
+            "/labels/image=5",
+            "--require-foxglove",
+        ]);
+        let last: serde_json::Value =
+            serde_json::from_str(out.trim().lines().last().unwrap()).unwrap();
+        assert_eq!(last["raw_decoded"], 15, "{out}");
+        assert_eq!(last["images_compared"], 5, "{out}");
+        let info = recorder::info::info(&files[0]).unwrap();
+        assert!(info.summary_present);
+        assert_eq!(
+            info.message_count, 40,
+            "per frame: depth + 3 Foxglove, labels + 2 Foxglove, health"
+        );
+        assert_eq!(info.drops["/depth"], 2, "drops written into the metadata");
+        let expect = match compression {
+            Compression::Zstd => "zstd",
+            Compression::Lz4 => "lz4",
+            Compression::None => "",
+        };
+        assert_eq!(info.compressions, vec![expect.to_string()]);
+    }
+}
+
+#[test]
+fn an_old_chunk_is_closed_and_readable_before_the_file_is_finished() {
+    let dir = Scratch::new("age");
+    let cfg = RecorderConfig {
+        chunk_max_age_ms: 50,
+        ..config()
+    };
+    let mut rec = Recording::create(&dir.0, "test", "unit", cfg, channels()).unwrap();
+    write_synthetic(&mut rec, 1);
+    let path = rec.current_file().unwrap().to_path_buf();
+    let before = std::fs::read(&path).unwrap();
+    let n_before = count_messages(&before);
+    std::thread::sleep(Duration::from_millis(60));
+    rec.tick().unwrap();
+    // As if the recorder were SIGKILLed now: the file on disk is unfinished but readable.
+    let snapshot = std::fs::read(&path).unwrap();
+    assert_eq!(n_before, 0, "nothing readable before the chunk closed");
+    assert_eq!(count_messages(&snapshot), 8);
+    let end = recorder::scan::scan(&snapshot, |_, _| ControlFlow::Continue(()));
+    assert!(!end.finished && end.error.is_some());
+    // Repair turns the snapshot into a finished file that the independent reader accepts.
+    let broken = dir.0.join("killed.mcap");
+    std::fs::write(&broken, &snapshot).unwrap();
+    let fixed = dir.0.join("killed.repaired.mcap");
+    let report = recorder::repair::repair(&broken, &fixed, Some(mcap::Compression::Zstd)).unwrap();
+    assert_eq!(report.messages, 8);
+    assert_eq!(report.discarded_bytes, 0, "{report:?}");
+    python_check(&[
+        fixed.to_str().unwrap(),
+        "--expect",
+        "/depth=1",
+        "--expect",
+        "/depth/image=1",
+    ]);
+    drop(rec);
+}
+
+fn count_messages(buf: &[u8]) -> usize {
+    let mut n = 0;
+    recorder::scan::scan(buf, |_, r| {
+        if matches!(r, mcap::records::Record::Message { .. }) {
+            n += 1;
+        }
+        ControlFlow::Continue(())
+    });
+    n
+}
+
+#[test]
+fn repair_keeps_every_complete_chunk_of_a_truncated_file() {
+    let dir = Scratch::new("trunc");
+    // Small chunks: one message per chunk roughly.
+    let cfg = RecorderConfig {
+        chunk_size_bytes: 64 * 1024,
+        ..config()
+    };
+    let mut rec = Recording::create(&dir.0, "test", "unit", cfg, channels()).unwrap();
+    write_synthetic(&mut rec, 6);
+    let file = rec.finish().unwrap().remove(0);
+    let full = std::fs::read(&file).unwrap();
+    let total = count_messages(&full);
+    // Cut the file in the middle of its data: a power loss mid-write.
+    let cut = full.len() / 2;
+    let broken = dir.0.join("cut.mcap");
+    std::fs::write(&broken, &full[..cut]).unwrap();
+    let err = recorder::info::info(&broken).unwrap_err().to_string();
+    assert!(
+        err.contains("cut.mcap") && err.contains("recorder repair"),
+        "{err}"
+    );
+    let fixed = dir.0.join("cut.repaired.mcap");
+    let report = recorder::repair::repair(&broken, &fixed, None).unwrap();
+    assert!(
+        report.messages > 0 && (report.messages as usize) < total,
+        "{report:?}"
+    );
+    assert_eq!(report.valid_bytes + report.discarded_bytes, cut as u64);
+    let info = recorder::info::info(&fixed).unwrap();
+    assert!(info.summary_present);
+    assert_eq!(info.message_count, report.messages);
+    python_check(&[fixed.to_str().unwrap()]);
+    // A repaired output never overwrites anything.
+    assert!(recorder::repair::repair(&broken, &fixed, None).is_err());
+}
+
+#[test]
+fn rotation_by_size_names_files_in_order_and_all_are_valid() {
+    let dir = Scratch::new("rot");
+    let cfg = RecorderConfig {
+        rotate_max_bytes: 300_000,
+        chunk_size_bytes: 100_000,
+        ..config()
+    };
+    let mut rec = Recording::create(&dir.0, "rg", "unit", cfg, channels()).unwrap();
+    let mut total = 0;
+    for _ in 0..6 {
+        write_synthetic(&mut rec, 2);
+        total += 2 * 8;
+        rec.tick().unwrap();
+    }
+    let files = rec.finish().unwrap();
+    assert!(files.len() >= 3, "{files:?}");
+    let mut names: Vec<String> = files
+        .iter()
+        .map(|f| f.file_name().unwrap().to_string_lossy().into_owned())
+        .collect();
+    let sorted = {
+        let mut s = names.clone();
+        s.sort();
+        s
+    };
+    assert_eq!(names, sorted, "lexicographic order is recording order");
+    for (i, n) in names.iter_mut().enumerate() {
+        assert!(
+            n.starts_with("rg_") && n.ends_with(&format!("_{i:03}.mcap")),
+            "{n}"
+        );
+    }
+    let sum: u64 = files
+        .iter()
+        .map(|f| recorder::info::info(f).unwrap().message_count)
+        .sum();
+    assert_eq!(sum, total);
+}
+
+#[test]
+fn a_full_disk_stops_the_recording_cleanly() {
+    let dir = Scratch::new("full");
+    let mnt = dir.0.join("tmpfs");
+    std::fs::create_dir_all(&mnt).unwrap();
+    let status = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=256k", "tmpfs"])
+        .arg(&mnt)
+        .status()
+        .expect("run mount");
+    assert!(
+        status.success(),
+        "this test mounts a small tmpfs and needs root (CAP_SYS_ADMIN)"
+    );
+    struct Unmount(std::path::PathBuf);
+    impl Drop for Unmount {
+        fn drop(&mut self) {
+            let _ = std::process::Command::new("umount").arg(&self.0).status();
+        }
+    }
+    let _guard = Unmount(mnt.clone());
+    let cfg = RecorderConfig {
+        compression: Compression::None,
+        chunk_size_bytes: 32 * 1024,
+        chunk_max_age_ms: 0,
+        ..config()
+    };
+    let mut rec = Recording::create(&mnt, "rg", "unit", cfg, channels()).unwrap();
+    let mut failed = None;
+    for seq in 0..100_000u64 {
+        let mut h = shared_types::ProcessHealth::default();
+        h.header.sequence = seq;
+        let r = rec.write(2, seq, seq, seq, shared_types::Message::wire_bytes(&h), &[]);
+        if let Err(e) = r.and_then(|()| if seq % 50 == 0 { rec.tick() } else { Ok(()) }) {
+            failed = Some(e);
+            break;
+        }
+    }
+    let e = failed.expect("a 256 KiB disk fills up");
+    assert!(e.is_disk_full(), "{e}");
+    assert!(
+        rec.stopped().unwrap().contains("disk full"),
+        "{:?}",
+        rec.stopped()
+    );
+    // Later messages are counted, not written, and never fail the caller.
+    let before = rec.counts()[2].not_written;
+    rec.write(2, 1, 1, 1, &[0u8; 64], &[]).unwrap();
+    assert_eq!(rec.counts()[2].not_written, before + 1);
+    let file = rec.files()[0].clone();
+    rec.finish().unwrap();
+    // What reached the disk stays readable up to its last complete chunk.
+    let data = std::fs::read(&file).unwrap();
+    assert!(
+        count_messages(&data) >= 50,
+        "complete chunks survive: {}",
+        count_messages(&data)
+    );
+}
