@@ -54,6 +54,15 @@ pub fn init_logging() {
         .try_init();
 }
 
+/// Restores the default SIGPIPE action, so that a command-line tool whose output is piped
+/// into `head` ends quietly like any Unix tool instead of panicking in `println!`.
+pub fn default_sigpipe() {
+    // SAFETY: resetting a signal disposition to its default has no preconditions.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+}
+
 /// The iceoryx2 service flavour of the pipeline: inter-process, shared memory.
 pub type IoxService = iceoryx2::service::ipc::Service;
 

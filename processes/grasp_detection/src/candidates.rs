@@ -1,0 +1,405 @@
+//! Antipodal grasp candidates, GPD-style (ten Pas et al.): samples on the segment, a local
+//! frame per sample, a hand search over orientations and finger placements, the antipodal
+//! test with a friction cone, and rejection of hands that collide with any scene point.
+//!
+//! Hand frame of a candidate (see [`crate::hand::HandGeometry`]): `x` along `approach`, `y`
+//! along `closing`, `z` along `hand_axis = approach × closing`. For a sample `p` with normal
+//! `n` and curvature axis `a`, orientation `θ ∈ (-90°, 90°)` gives
+//! `approach = -(cos θ n + sin θ (a × n))`, `hand_axis = a`, `closing = a × approach`. Only the
+//! points in the slab `|z| ≤ hand_height / 2` can touch the hand. Finger placements shift the
+//! open hand along `y` with the sample between the fingers; the hand is pushed along
+//! `approach` as deep as it goes (fingertips at most `hand_depth` past the first surface point
+//! between the fingers, never into a point in front of a finger), with at least `init_bite`
+//! of the object between the fingers and the sample inside the hand. A parallel gripper closes
+//! symmetrically, so a hand that fits is re-centred on the contacts and checked again.
+//!
+//! Rejected: a finger or the palm would hit a scene point (segment or not); a point of
+//! another object lies between the fingers (the hand would grasp it too); the contact regions
+//! (points of the segment within `contact_band` of each finger's contact) do not each hold
+//! `min_viable` points whose normal lies inside the friction cone about the closing axis
+//! (unsigned: `|n · closing| ≥ cos(cone)`, since a single view gives no reliable inside/outside).
+
+use nalgebra::{Point3, Vector3};
+use rand::SeedableRng;
+use rand::seq::index::sample;
+
+use crate::cloud::{Grid, estimate_normals, local_frame, voxelize};
+use crate::hand::{DetectParams, HandGeometry};
+use crate::quality::GraspScorer;
+
+/// Contact statistics of a candidate (the input of a [`GraspScorer`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ContactStats {
+    /// Mean `|n · closing|` over each contact region (left, right).
+    pub mean_cos: [f64; 2],
+    /// Points inside the friction cone per region.
+    pub viable: [usize; 2],
+    /// Points per region.
+    pub points: [usize; 2],
+    /// Depth of the object between the fingers as a share of the finger length.
+    pub bite: f64,
+}
+
+/// One antipodal, collision-free hand pose on the segment, in the cloud's frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Candidate {
+    /// Midpoint between the two contacts (the grasped point).
+    pub position: Point3<f64>,
+    /// Unit approach direction.
+    pub approach: Vector3<f64>,
+    /// Unit closing direction.
+    pub closing: Vector3<f64>,
+    /// Unit hand axis, `approach × closing`.
+    pub hand_axis: Vector3<f64>,
+    /// Centre of the palm's inner face (fingers start here and extend `hand_depth` along
+    /// `approach`), with the open hand centred on the contacts.
+    pub base: Point3<f64>,
+    /// Opening needed: distance between the contacts along `closing`, m.
+    pub width: f64,
+    /// Where the fingers touch the surface: for each contact region, its in-cone point nearest
+    /// to the centroid of its in-cone points (a point of the downsampled cloud).
+    pub contacts: [Point3<f64>; 2],
+    /// Contact statistics.
+    pub stats: ContactStats,
+    /// Grasp quality from the scorer, `[0, 1]`.
+    pub q_gpd: f64,
+    /// Index of the sample (into the downsampled segment) it was found at.
+    pub sample: usize,
+}
+
+/// Counters of one detection run.
+#[derive(Debug, Clone, Default, PartialEq, Eq, serde::Serialize)]
+pub struct DetectStats {
+    /// Points of the segment after downsampling.
+    pub segment_points: usize,
+    /// Points of the collision cloud after downsampling.
+    pub scene_points: usize,
+    /// Samples drawn.
+    pub samples: usize,
+    /// Samples without a usable local frame.
+    pub degenerate_frames: usize,
+    /// Hands (sample × orientation × placement) evaluated.
+    pub hands_evaluated: usize,
+    /// Hands rejected for collision or for enclosing another object.
+    pub rejected_collision: usize,
+    /// Hands rejected by the antipodal test or the aperture.
+    pub rejected_not_antipodal: usize,
+    /// Candidates returned (best placement per sample and orientation).
+    pub candidates: usize,
+}
+
+/// Bad input to [`detect`].
+#[derive(Debug, thiserror::Error)]
+pub enum DetectError {
+    /// The segment has too few points.
+    #[error("the segment has {0} points after downsampling; at least 10 are needed")]
+    TooFewPoints(usize),
+    /// A parameter is out of range.
+    #[error("invalid parameters: {0}")]
+    Params(String),
+}
+
+struct SlabPoint {
+    x: f64,
+    y: f64,
+    nc: f64,
+    idx: u32,
+}
+
+/// Per-bin minimum `x` of the slab points, over `y` bins.
+struct Bins {
+    y0: f64,
+    width: f64,
+    min_all: Vec<f64>,
+    min_foreign: Vec<f64>,
+    min_segment: Vec<f64>,
+}
+
+impl Bins {
+    fn new(y_half: f64, width: f64) -> Self {
+        let n = ((2.0 * y_half) / width).ceil() as usize + 1;
+        Self {
+            y0: -y_half,
+            width,
+            min_all: vec![f64::INFINITY; n],
+            min_foreign: vec![f64::INFINITY; n],
+            min_segment: vec![f64::INFINITY; n],
+        }
+    }
+
+    fn reset(&mut self) {
+        self.min_all.fill(f64::INFINITY);
+        self.min_foreign.fill(f64::INFINITY);
+        self.min_segment.fill(f64::INFINITY);
+    }
+
+    fn bin(&self, y: f64) -> Option<usize> {
+        let b = ((y - self.y0) / self.width).floor();
+        (b >= 0.0 && (b as usize) < self.min_all.len()).then_some(b as usize)
+    }
+
+    /// Minimum over the bins overlapping `[lo, hi]` (inclusive of partial bins: conservative).
+    fn min(&self, v: &[f64], lo: f64, hi: f64) -> f64 {
+        let a = ((lo - self.y0) / self.width).floor().max(0.0) as usize;
+        let b = (((hi - self.y0) / self.width).floor().max(0.0) as usize).min(v.len() - 1);
+        v[a.min(v.len() - 1)..=b]
+            .iter()
+            .copied()
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// What one hand placement gives.
+struct Hand {
+    t: f64,
+    x_front: f64,
+}
+
+/// Runs candidate generation on `segment` (points of the object) with `scene` (every other
+/// point that the hand must not touch; may contain the segment's points too), seen from
+/// `viewpoint` (for normal orientation). Returns candidates sorted by `q_gpd`, best first.
+pub fn detect(
+    segment: &[Point3<f64>],
+    scene: &[Point3<f64>],
+    viewpoint: &Point3<f64>,
+    hand: &HandGeometry,
+    params: &DetectParams,
+    scorer: &dyn GraspScorer,
+) -> Result<(Vec<Candidate>, DetectStats), DetectError> {
+    hand.validate().map_err(DetectError::Params)?;
+    params.validate().map_err(DetectError::Params)?;
+    let mut stats = DetectStats::default();
+    let seg = voxelize(segment, params.voxel_size);
+    if seg.len() < 10 {
+        return Err(DetectError::TooFewPoints(seg.len()));
+    }
+    let mut all: Vec<Point3<f64>> = scene.to_vec();
+    all.extend_from_slice(segment);
+    let coll = voxelize(&all, params.voxel_size);
+    stats.segment_points = seg.len();
+    stats.scene_points = coll.len();
+    let nn_grid = Grid::new(&seg, params.nn_radius);
+    let normals = estimate_normals(&seg, &nn_grid, params.nn_radius, viewpoint);
+    // A collision point is the segment's own when a segment point is within one voxel.
+    let foreign: Vec<bool> = coll
+        .iter()
+        .map(|p| !nn_grid.any_within(&seg, p, params.voxel_size))
+        .collect();
+
+    let w = hand.max_aperture();
+    let fw = hand.finger_width;
+    let hd = hand.hand_depth;
+    let clr = params.clearance;
+    let y_half = w / 2.0 + hand.outer_diameter / 2.0 + clr;
+    let crop = ((hd + clr).powi(2) + y_half.powi(2) + (hand.hand_height / 2.0).powi(2)).sqrt();
+    let seg_grid = Grid::new(&seg, crop);
+    let coll_grid = Grid::new(&coll, crop);
+    let cos_fc = params.friction_cone_deg.to_radians().cos();
+    let cos_contact = (params.friction_cone_deg - params.contact_cone_margin_deg)
+        .max(0.0)
+        .to_radians()
+        .cos();
+    let half_h = hand.hand_height / 2.0;
+
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(params.seed);
+    let n_samples = params.num_samples.min(seg.len());
+    let sample_ids = sample(&mut rng, seg.len(), n_samples).into_vec();
+    stats.samples = n_samples;
+
+    let mut nb = Vec::new();
+    let mut seg_slab_idx = Vec::new();
+    let mut coll_slab_idx = Vec::new();
+    let mut seg_pts: Vec<SlabPoint> = Vec::new();
+    let mut bins = Bins::new(y_half, 0.002);
+    let mut out = Vec::new();
+
+    for &si in &sample_ids {
+        let p = seg[si];
+        nb.clear();
+        nn_grid.within(&seg, &p, params.nn_radius, &mut nb);
+        let Some(frame) = local_frame(&normals, &nb, &normals[si]) else {
+            stats.degenerate_frames += 1;
+            continue;
+        };
+        let a = frame.axis;
+        let n = frame.normal;
+        let b = a.cross(&n);
+        // The slab |z| <= hand_height/2 is the same for every orientation (z = hand axis = a).
+        seg_slab_idx.clear();
+        seg_grid.within(&seg, &p, crop, &mut seg_slab_idx);
+        seg_slab_idx.retain(|&i| (seg[i as usize] - p).dot(&a).abs() <= half_h);
+        coll_slab_idx.clear();
+        coll_grid.within(&coll, &p, crop, &mut coll_slab_idx);
+        coll_slab_idx.retain(|&i| (coll[i as usize] - p).dot(&a).abs() <= half_h + clr);
+
+        for k in 0..params.num_orientations {
+            let theta = -std::f64::consts::FRAC_PI_2
+                + std::f64::consts::PI * (k as f64 + 0.5) / params.num_orientations as f64;
+            let approach = -(n * theta.cos() + b * theta.sin());
+            let closing = a.cross(&approach);
+            bins.reset();
+            for &i in &coll_slab_idx {
+                let d = coll[i as usize] - p;
+                let (x, y) = (d.dot(&approach), d.dot(&closing));
+                if let Some(bi) = bins.bin(y) {
+                    bins.min_all[bi] = bins.min_all[bi].min(x);
+                    if foreign[i as usize] {
+                        bins.min_foreign[bi] = bins.min_foreign[bi].min(x);
+                    }
+                }
+            }
+            seg_pts.clear();
+            for &i in &seg_slab_idx {
+                let d = seg[i as usize] - p;
+                let (x, y) = (d.dot(&approach), d.dot(&closing));
+                if let Some(bi) = bins.bin(y) {
+                    bins.min_segment[bi] = bins.min_segment[bi].min(x);
+                }
+                seg_pts.push(SlabPoint {
+                    x,
+                    y,
+                    nc: normals[i as usize].dot(&closing),
+                    idx: i,
+                });
+            }
+            let place = |yc: f64| -> Option<Hand> {
+                let (lo, hi) = (yc - w / 2.0, yc + w / 2.0);
+                let x_front_all = bins.min(&bins.min_all, lo + clr, hi - clr);
+                let x_front = bins.min(&bins.min_segment, lo + clr, hi - clr);
+                if !x_front.is_finite() {
+                    return None;
+                }
+                let fingers = bins
+                    .min(&bins.min_all, lo - fw - clr, lo + clr)
+                    .min(bins.min(&bins.min_all, hi - clr, hi + fw + clr));
+                let t = (x_front_all + hd - clr).min(fingers - clr);
+                let t_min = (x_front + hand.init_bite).max(0.0);
+                if t < t_min {
+                    return None;
+                }
+                // Another object between the fingers, within reach: it would be grasped too.
+                if bins.min(&bins.min_foreign, lo + clr, hi - clr) <= t {
+                    return None;
+                }
+                Some(Hand { t, x_front })
+            };
+            let mut best: Option<Candidate> = None;
+            for j in 0..params.num_finger_placements {
+                stats.hands_evaluated += 1;
+                let y0 = -w / 2.0 + w * (j as f64 + 0.5) / params.num_finger_placements as f64;
+                let Some(h0) = place(y0) else {
+                    stats.rejected_collision += 1;
+                    continue;
+                };
+                // The object between the fingers of the open hand.
+                let (lo, hi) = (y0 - w / 2.0, y0 + w / 2.0);
+                let (mut ymin, mut ymax) = (f64::INFINITY, f64::NEG_INFINITY);
+                for q in seg_pts
+                    .iter()
+                    .filter(|q| q.y > lo && q.y < hi && q.x >= h0.x_front && q.x <= h0.t)
+                {
+                    ymin = ymin.min(q.y);
+                    ymax = ymax.max(q.y);
+                }
+                let width = ymax - ymin;
+                if !(width >= params.min_aperture && width <= w - 2.0 * clr) {
+                    stats.rejected_not_antipodal += 1;
+                    continue;
+                }
+                // Re-centre the symmetric gripper on the object and check again.
+                let yc = 0.5 * (ymin + ymax);
+                let Some(h) = place(yc) else {
+                    stats.rejected_collision += 1;
+                    continue;
+                };
+                let (lo, hi) = (yc - w / 2.0, yc + w / 2.0);
+                let inside =
+                    |q: &&SlabPoint| q.y > lo && q.y < hi && q.x >= h.x_front && q.x <= h.t;
+                let (mut ymin, mut ymax) = (f64::INFINITY, f64::NEG_INFINITY);
+                for q in seg_pts.iter().filter(inside) {
+                    ymin = ymin.min(q.y);
+                    ymax = ymax.max(q.y);
+                }
+                let width = ymax - ymin;
+                if !(width >= params.min_aperture && width <= w - 2.0 * clr) {
+                    stats.rejected_not_antipodal += 1;
+                    continue;
+                }
+                let mut sum_cos = [0.0f64; 2];
+                let mut viable = [0usize; 2];
+                let mut count = [0usize; 2];
+                let mut centroid = [Vector3::zeros(); 2];
+                let side_of = |q: &SlabPoint| {
+                    if q.y <= ymin + params.contact_band {
+                        Some(0)
+                    } else if q.y >= ymax - params.contact_band {
+                        Some(1)
+                    } else {
+                        None
+                    }
+                };
+                for q in seg_pts.iter().filter(inside) {
+                    let Some(side) = side_of(q) else { continue };
+                    let c = q.nc.abs();
+                    sum_cos[side] += c;
+                    count[side] += 1;
+                    if c >= cos_fc {
+                        viable[side] += 1;
+                        centroid[side] += seg[q.idx as usize].coords;
+                    }
+                }
+                if viable[0] < params.min_viable || viable[1] < params.min_viable {
+                    stats.rejected_not_antipodal += 1;
+                    continue;
+                }
+                // The contact is a real surface point: the point nearest to the centroid of the
+                // viable points of its region whose normal is inside the cone with a margin
+                // (normals estimated elsewhere, from other neighbourhoods, differ by a few
+                // degrees).
+                let mut contact_pt = [None::<(f64, Point3<f64>)>; 2];
+                for q in seg_pts.iter().filter(inside) {
+                    let Some(side) = side_of(q) else { continue };
+                    if q.nc.abs() < cos_contact {
+                        continue;
+                    }
+                    let pt = seg[q.idx as usize];
+                    let d = (pt.coords - centroid[side] / viable[side] as f64).norm_squared();
+                    if contact_pt[side].is_none_or(|(best, _)| d < best) {
+                        contact_pt[side] = Some((d, pt));
+                    }
+                }
+                let (Some((_, c0)), Some((_, c1))) = (contact_pt[0], contact_pt[1]) else {
+                    stats.rejected_not_antipodal += 1;
+                    continue;
+                };
+                let cs = ContactStats {
+                    mean_cos: [sum_cos[0] / count[0] as f64, sum_cos[1] / count[1] as f64],
+                    viable,
+                    points: count,
+                    bite: (h.t - h.x_front) / hd,
+                };
+                let q_gpd = scorer.score(&cs);
+                let contacts = [c0, c1];
+                let cand = Candidate {
+                    position: Point3::from((contacts[0].coords + contacts[1].coords) / 2.0),
+                    approach,
+                    closing,
+                    hand_axis: a,
+                    base: p + approach * (h.t - hd) + closing * yc,
+                    width,
+                    contacts,
+                    stats: cs,
+                    q_gpd,
+                    sample: si,
+                };
+                if best.as_ref().is_none_or(|b| cand.q_gpd > b.q_gpd) {
+                    best = Some(cand);
+                }
+            }
+            out.extend(best);
+        }
+    }
+    out.sort_by(|x, y| y.q_gpd.total_cmp(&x.q_gpd));
+    stats.candidates = out.len();
+    Ok((out, stats))
+}

@@ -1,0 +1,151 @@
+//! Hand geometry and detection parameters.
+
+use serde::Deserialize;
+
+/// Geometry of a parallel two-finger hand (GPD's parameterisation), metres.
+///
+/// Hand frame: the hand moves along `approach` to grasp, the fingers close along `closing`,
+/// `hand_axis = approach × closing` is the direction of the hand's height. The fingers are
+/// boxes `finger_width` (along closing) × `hand_depth` (along approach) × `hand_height`
+/// (along the hand axis), their inner faces `outer_diameter - 2 finger_width` apart when open;
+/// the hand base (palm) is behind the fingers.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HandGeometry {
+    /// Finger thickness along the closing direction.
+    pub finger_width: f64,
+    /// Outer width of the open hand (maximum aperture + 2 finger widths).
+    pub outer_diameter: f64,
+    /// Finger length, from the palm to the fingertips.
+    pub hand_depth: f64,
+    /// Finger height along the hand axis.
+    pub hand_height: f64,
+    /// Minimum depth of the object between the fingers.
+    pub init_bite: f64,
+}
+
+impl Default for HandGeometry {
+    /// The project's default gripper (`config/robots/rescue_arm.urdf`), the same numbers as
+    /// GPD's default hand.
+    fn default() -> Self {
+        Self {
+            finger_width: 0.01,
+            outer_diameter: 0.12,
+            hand_depth: 0.06,
+            hand_height: 0.02,
+            init_bite: 0.01,
+        }
+    }
+}
+
+impl HandGeometry {
+    /// Maximum aperture between the finger inner faces.
+    pub fn max_aperture(&self) -> f64 {
+        self.outer_diameter - 2.0 * self.finger_width
+    }
+
+    /// Checks the numbers make a hand.
+    pub fn validate(&self) -> Result<(), String> {
+        let all = [
+            self.finger_width,
+            self.outer_diameter,
+            self.hand_depth,
+            self.hand_height,
+            self.init_bite,
+        ];
+        if all.iter().any(|v| !v.is_finite() || *v <= 0.0) {
+            return Err(format!("every hand dimension must be positive: {self:?}"));
+        }
+        if self.max_aperture() <= 0.0 {
+            return Err(format!(
+                "outer_diameter {} leaves no aperture for two fingers of {}",
+                self.outer_diameter, self.finger_width
+            ));
+        }
+        if self.init_bite >= self.hand_depth {
+            return Err(format!(
+                "init_bite {} must be below hand_depth {}",
+                self.init_bite, self.hand_depth
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Parameters of candidate generation (GPD's names where they exist).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectParams {
+    /// Voxel edge of the downsampled cloud, m.
+    pub voxel_size: f64,
+    /// Neighbourhood radius for normals and local frames, m.
+    pub nn_radius: f64,
+    /// Number of sample points on the segment.
+    pub num_samples: usize,
+    /// Hand orientations per sample (rotations about the curvature axis, -90°..90°).
+    pub num_orientations: usize,
+    /// Finger placements along the closing axis per orientation.
+    pub num_finger_placements: usize,
+    /// Half-angle of the friction cone, degrees.
+    pub friction_cone_deg: f64,
+    /// Points per contact region that must lie inside the friction cone.
+    pub min_viable: usize,
+    /// Thickness of a contact region along the closing axis, m.
+    pub contact_band: f64,
+    /// The contact point of each side must lie this far inside the friction cone, degrees.
+    pub contact_cone_margin_deg: f64,
+    /// Smallest object width between the contacts, m.
+    pub min_aperture: f64,
+    /// Clearance kept between the hand and scene points, m. At least half the voxel diagonal
+    /// (0.0026 m for 3 mm voxels), so that no raw point of a downsampled voxel touches the hand.
+    pub clearance: f64,
+    /// Seed of the sampler.
+    pub seed: u64,
+}
+
+impl Default for DetectParams {
+    fn default() -> Self {
+        Self {
+            voxel_size: 0.003,
+            nn_radius: 0.01,
+            num_samples: 500,
+            num_orientations: 8,
+            num_finger_placements: 10,
+            friction_cone_deg: 20.0,
+            min_viable: 6,
+            contact_band: 0.004,
+            contact_cone_margin_deg: 3.0,
+            min_aperture: 0.002,
+            clearance: 0.003,
+            seed: 1,
+        }
+    }
+}
+
+impl DetectParams {
+    /// Checks the parameters.
+    pub fn validate(&self) -> Result<(), String> {
+        if !(self.voxel_size > 0.0
+            && self.nn_radius > 0.0
+            && self.contact_band > 0.0
+            && self.clearance >= 0.0)
+        {
+            return Err(
+                "voxel_size, nn_radius and contact_band must be positive, clearance non-negative"
+                    .into(),
+            );
+        }
+        if self.num_samples == 0 || self.num_orientations == 0 || self.num_finger_placements == 0 {
+            return Err(
+                "num_samples, num_orientations and num_finger_placements must be at least 1".into(),
+            );
+        }
+        if !(0.0..90.0).contains(&self.friction_cone_deg) {
+            return Err(format!(
+                "friction_cone_deg {} must be in [0, 90)",
+                self.friction_cone_deg
+            ));
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,212 @@
+//! `grasp_detection`: antipodal grasp candidates on a segment (offline: `detect` on PCD files).
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Instant;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use grasp_detection::candidates::detect;
+use grasp_detection::hand::{DetectParams, HandGeometry};
+use grasp_detection::pcd::read_pcd;
+use grasp_detection::quality::GeometricScorer;
+use nalgebra::Point3;
+use serde::Deserialize;
+
+/// GPD-style antipodal grasp detection on the operator's selected segment.
+#[derive(Parser, Debug)]
+#[command(version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+    /// Config [default: config/grasp_detection.toml if it exists, else built-in defaults].
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Antipodal candidates on a point cloud, before robot validation.
+    ///
+    /// Prints a table, then as the last line one JSON object
+    /// `{"candidates":[{"position","approach","closing","width","q_gpd","contacts",...}],"time_ms":t}`
+    /// in the cloud's frame (metres, unit vectors; `contacts` = where the fingers touch the
+    /// surface; `base` = centre of the palm's inner face, fingers extending `hand_depth` along
+    /// `approach`; `hand_axis` = approach × closing).
+    Detect {
+        /// The object's points (PCD: ascii, binary or binary_compressed).
+        #[arg(long)]
+        cloud: PathBuf,
+        /// Further scene points the hand must not touch.
+        #[arg(long)]
+        scene: Option<PathBuf>,
+        /// JSON only (no table).
+        #[arg(long)]
+        json: bool,
+        /// Override the number of samples.
+        #[arg(long)]
+        samples: Option<usize>,
+        /// Override the sampler seed.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Print at most this many candidates (best first); 0 = all.
+        #[arg(long, default_value_t = 0)]
+        top: usize,
+    },
+}
+
+/// `config/grasp_detection.toml`.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct Config {
+    hand: HandGeometry,
+    detect: DetectParams,
+}
+
+fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
+    let (path, explicit) = match path {
+        Some(p) => (p.to_path_buf(), true),
+        None => (PathBuf::from("config/grasp_detection.toml"), false),
+    };
+    match std::fs::read_to_string(&path) {
+        Ok(text) => Ok(transport::config::parse_toml(&text, &path)?),
+        Err(e) if !explicit && e.kind() == std::io::ErrorKind::NotFound => Ok(Config::default()),
+        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
+    }
+}
+
+fn load_points(path: &Path) -> anyhow::Result<(Vec<Point3<f64>>, Point3<f64>)> {
+    let pcd = read_pcd(path)?;
+    let xyz = pcd
+        .xyz()
+        .with_context(|| format!("{}: the cloud has no x, y, z fields", path.display()))?;
+    let v = pcd.viewpoint_position();
+    Ok((
+        xyz.into_iter()
+            .map(|(_, p)| Point3::new(p[0], p[1], p[2]))
+            .collect(),
+        Point3::new(v[0], v[1], v[2]),
+    ))
+}
+
+fn main() -> ExitCode {
+    transport::init_logging();
+    transport::default_sigpipe();
+    match try_main() {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("grasp_detection: error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn v3(v: &nalgebra::Vector3<f64>) -> [f64; 3] {
+    [v.x, v.y, v.z]
+}
+
+fn p3(p: &Point3<f64>) -> [f64; 3] {
+    [p.x, p.y, p.z]
+}
+
+fn try_main() -> anyhow::Result<()> {
+    let cli = Cli::parse();
+    let mut config = load_config(cli.config.as_deref())?;
+    match cli.command {
+        Command::Detect {
+            cloud,
+            scene,
+            json,
+            samples,
+            seed,
+            top,
+        } => {
+            if let Some(n) = samples {
+                config.detect.num_samples = n;
+            }
+            if let Some(s) = seed {
+                config.detect.seed = s;
+            }
+            let (segment, viewpoint) = load_points(&cloud)?;
+            let scene_points = match &scene {
+                Some(s) => load_points(s)?.0,
+                None => Vec::new(),
+            };
+            let scorer = GeometricScorer {
+                friction_cone_deg: config.detect.friction_cone_deg,
+                min_viable: config.detect.min_viable,
+            };
+            let t0 = Instant::now();
+            let (cands, stats) = detect(
+                &segment,
+                &scene_points,
+                &viewpoint,
+                &config.hand,
+                &config.detect,
+                &scorer,
+            )
+            .with_context(|| format!("detecting grasps on {}", cloud.display()))?;
+            let time_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let shown = if top == 0 {
+                cands.len()
+            } else {
+                top.min(cands.len())
+            };
+            if !json {
+                println!(
+                    "{} points ({} after downsampling), {} samples: {} candidates in {time_ms:.1} ms",
+                    segment.len(),
+                    stats.segment_points,
+                    stats.samples,
+                    cands.len()
+                );
+                println!(
+                    "{:>4} {:>6} {:>7}  {:<26} {:<26}",
+                    "rank", "q_gpd", "width", "position", "approach"
+                );
+                for (i, c) in cands.iter().take(shown.min(20)).enumerate() {
+                    println!(
+                        "{i:>4} {:>6.3} {:>6.1}mm  [{:+.3} {:+.3} {:+.3}]   [{:+.2} {:+.2} {:+.2}]",
+                        c.q_gpd,
+                        c.width * 1e3,
+                        c.position.x,
+                        c.position.y,
+                        c.position.z,
+                        c.approach.x,
+                        c.approach.y,
+                        c.approach.z
+                    );
+                }
+            }
+            let list: Vec<serde_json::Value> = cands
+                .iter()
+                .take(shown)
+                .map(|c| {
+                    serde_json::json!({
+                        "position": p3(&c.position),
+                        "approach": v3(&c.approach),
+                        "closing": v3(&c.closing),
+                        "hand_axis": v3(&c.hand_axis),
+                        "base": p3(&c.base),
+                        "width": c.width,
+                        "q_gpd": c.q_gpd,
+                        "contacts": [p3(&c.contacts[0]), p3(&c.contacts[1])],
+                    })
+                })
+                .collect();
+            let out = serde_json::json!({
+                "candidates": list,
+                "time_ms": time_ms,
+                "stats": stats,
+                "hand": {
+                    "finger_width": config.hand.finger_width,
+                    "outer_diameter": config.hand.outer_diameter,
+                    "hand_depth": config.hand.hand_depth,
+                    "hand_height": config.hand.hand_height,
+                },
+            });
+            println!("{out}");
+        }
+    }
+    Ok(())
+}
