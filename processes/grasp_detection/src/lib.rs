@@ -14,3 +14,4 @@ pub mod cloud;
 pub mod hand;
 pub mod pcd;
 pub mod quality;
+pub mod ranking;
