@@ -224,9 +224,25 @@ fn crash_loop_backs_off_then_ends_failed_while_the_supervisor_and_others_stay_up
             i + 1
         );
     }
-    assert!(
-        delays_ms[3] > delays_ms[0] + 100.0,
-        "back-off must grow: {delays_ms:?} ms"
+    // The supervisor's own decisions, from its log: the back-off doubles.
+    let decided: Vec<u64> = sup
+        .log_text()
+        .lines()
+        .filter(|l| l.contains("process=crashy") && l.contains("restart_in_ms="))
+        .filter_map(|l| {
+            l.split("restart_in_ms=")
+                .nth(1)?
+                .split_whitespace()
+                .next()?
+                .parse()
+                .ok()
+        })
+        .collect();
+    assert_eq!(
+        decided,
+        vec![25, 50, 100, 200],
+        "back-off steps; log:\n{}",
+        sup.log_text()
     );
     // The rest is untouched and the supervisor still answers.
     let a = sup.process("a");

@@ -13,7 +13,9 @@
 //! of the object between the fingers and the sample inside the hand. A parallel gripper closes
 //! symmetrically, so a hand that fits is re-centred on the contacts and checked again.
 //!
-//! Rejected: a finger or the palm would hit a scene point (segment or not); a point of
+//! Rejected: a finger or the hand body (`palm_*`: its box behind the fingers, wider and
+//! higher than them; conservatively, any point in front of its face) would hit a scene point
+//! (segment or not); a point of
 //! another object lies between the fingers (the hand would grasp it too); the contact regions
 //! (points of the segment within `contact_band` of each finger's contact) do not each hold
 //! `min_viable` points whose normal lies inside the friction cone about the closing axis
@@ -113,6 +115,7 @@ struct Bins {
     min_all: Vec<f64>,
     min_foreign: Vec<f64>,
     min_segment: Vec<f64>,
+    min_palm: Vec<f64>,
 }
 
 impl Bins {
@@ -124,6 +127,7 @@ impl Bins {
             min_all: vec![f64::INFINITY; n],
             min_foreign: vec![f64::INFINITY; n],
             min_segment: vec![f64::INFINITY; n],
+            min_palm: vec![f64::INFINITY; n],
         }
     }
 
@@ -131,6 +135,7 @@ impl Bins {
         self.min_all.fill(f64::INFINITY);
         self.min_foreign.fill(f64::INFINITY);
         self.min_segment.fill(f64::INFINITY);
+        self.min_palm.fill(f64::INFINITY);
     }
 
     fn bin(&self, y: f64) -> Option<usize> {
@@ -190,8 +195,9 @@ pub fn detect(
     let fw = hand.finger_width;
     let hd = hand.hand_depth;
     let clr = params.clearance;
-    let y_half = w / 2.0 + hand.outer_diameter / 2.0 + clr;
-    let crop = ((hd + clr).powi(2) + y_half.powi(2) + (hand.hand_height / 2.0).powi(2)).sqrt();
+    let y_half = w / 2.0 + hand.palm_width.max(hand.outer_diameter) / 2.0 + clr;
+    let half_palm = hand.palm_height / 2.0 + clr;
+    let crop = ((hd + hand.palm_depth + clr).powi(2) + y_half.powi(2) + half_palm.powi(2)).sqrt();
     let seg_grid = Grid::new(&seg, crop);
     let coll_grid = Grid::new(&coll, crop);
     let cos_fc = params.friction_cone_deg.to_radians().cos();
@@ -210,7 +216,12 @@ pub fn detect(
     let mut seg_slab_idx = Vec::new();
     let mut coll_slab_idx = Vec::new();
     let mut seg_pts: Vec<SlabPoint> = Vec::new();
+    let mut sorted: Vec<SlabPoint> = Vec::new();
+    let mut bin_of: Vec<usize> = Vec::new();
     let mut bins = Bins::new(y_half, 0.002);
+    let mut counts = vec![0usize; bins.min_all.len()];
+    let mut starts = vec![0usize; bins.min_all.len() + 1];
+    let mut fill = vec![0usize; bins.min_all.len()];
     let mut out = Vec::new();
 
     for &si in &sample_ids {
@@ -230,7 +241,7 @@ pub fn detect(
         seg_slab_idx.retain(|&i| (seg[i as usize] - p).dot(&a).abs() <= half_h);
         coll_slab_idx.clear();
         coll_grid.within(&coll, &p, crop, &mut coll_slab_idx);
-        coll_slab_idx.retain(|&i| (coll[i as usize] - p).dot(&a).abs() <= half_h + clr);
+        coll_slab_idx.retain(|&i| (coll[i as usize] - p).dot(&a).abs() <= half_palm);
 
         for k in 0..params.num_orientations {
             let theta = -std::f64::consts::FRAC_PI_2
@@ -242,19 +253,28 @@ pub fn detect(
                 let d = coll[i as usize] - p;
                 let (x, y) = (d.dot(&approach), d.dot(&closing));
                 if let Some(bi) = bins.bin(y) {
+                    bins.min_palm[bi] = bins.min_palm[bi].min(x);
+                    if d.dot(&a).abs() > half_h + clr {
+                        continue;
+                    }
                     bins.min_all[bi] = bins.min_all[bi].min(x);
                     if foreign[i as usize] {
                         bins.min_foreign[bi] = bins.min_foreign[bi].min(x);
                     }
                 }
             }
+            // Segment slab points bucketed by y-bin (counting sort), so that a y-range is a
+            // contiguous slice and a placement touches only the bins it needs.
             seg_pts.clear();
+            bin_of.clear();
+            counts.fill(0);
             for &i in &seg_slab_idx {
                 let d = seg[i as usize] - p;
                 let (x, y) = (d.dot(&approach), d.dot(&closing));
-                if let Some(bi) = bins.bin(y) {
-                    bins.min_segment[bi] = bins.min_segment[bi].min(x);
-                }
+                let Some(bi) = bins.bin(y) else { continue };
+                bins.min_segment[bi] = bins.min_segment[bi].min(x);
+                counts[bi] += 1;
+                bin_of.push(bi);
                 seg_pts.push(SlabPoint {
                     x,
                     y,
@@ -262,6 +282,66 @@ pub fn detect(
                     idx: i,
                 });
             }
+            starts[0] = 0;
+            for b in 0..counts.len() {
+                starts[b + 1] = starts[b] + counts[b];
+            }
+            fill.copy_from_slice(&starts[..counts.len()]);
+            sorted.clear();
+            sorted.resize_with(seg_pts.len(), || SlabPoint {
+                x: 0.0,
+                y: 0.0,
+                nc: 0.0,
+                idx: 0,
+            });
+            for (q, &b) in seg_pts.drain(..).zip(&bin_of) {
+                sorted[fill[b]] = q;
+                fill[b] += 1;
+            }
+            let sorted = &sorted;
+            let starts = &starts;
+            let slice = |lo: f64, hi: f64| -> &[SlabPoint] {
+                let last = starts.len() - 2;
+                let a = ((lo - bins.y0) / bins.width)
+                    .floor()
+                    .clamp(0.0, last as f64) as usize;
+                let b = ((hi - bins.y0) / bins.width)
+                    .floor()
+                    .clamp(0.0, last as f64) as usize;
+                &sorted[starts[a]..starts[b + 1]]
+            };
+            // Extreme y of the segment points between the fingers (lo, hi) and in reach (x <= t),
+            // found from the outside in, bin by bin.
+            let extremes = |lo: f64, hi: f64, t: f64| -> Option<(f64, f64)> {
+                let last = starts.len() - 2;
+                let a = ((lo - bins.y0) / bins.width)
+                    .floor()
+                    .clamp(0.0, last as f64) as usize;
+                let b = ((hi - bins.y0) / bins.width)
+                    .floor()
+                    .clamp(0.0, last as f64) as usize;
+                let ok = |q: &&SlabPoint| q.y > lo && q.y < hi && q.x <= t;
+                let ymin = (a..=b)
+                    .filter(|&k| bins.min_segment[k] <= t)
+                    .find_map(|k| {
+                        sorted[starts[k]..starts[k + 1]]
+                            .iter()
+                            .filter(ok)
+                            .map(|q| q.y)
+                            .min_by(f64::total_cmp)
+                    })?;
+                let ymax = (a..=b)
+                    .rev()
+                    .filter(|&k| bins.min_segment[k] <= t)
+                    .find_map(|k| {
+                        sorted[starts[k]..starts[k + 1]]
+                            .iter()
+                            .filter(ok)
+                            .map(|q| q.y)
+                            .max_by(f64::total_cmp)
+                    })?;
+                Some((ymin, ymax))
+            };
             let place = |yc: f64| -> Option<Hand> {
                 let (lo, hi) = (yc - w / 2.0, yc + w / 2.0);
                 let x_front_all = bins.min(&bins.min_all, lo + clr, hi - clr);
@@ -272,7 +352,15 @@ pub fn detect(
                 let fingers = bins
                     .min(&bins.min_all, lo - fw - clr, lo + clr)
                     .min(bins.min(&bins.min_all, hi - clr, hi + fw + clr));
-                let t = (x_front_all + hd - clr).min(fingers - clr);
+                // The hand body (wider and higher than the fingers) must stay clear too.
+                let palm = bins.min(
+                    &bins.min_palm,
+                    yc - hand.palm_width / 2.0 - clr,
+                    yc + hand.palm_width / 2.0 + clr,
+                );
+                let t = (x_front_all + hd - clr)
+                    .min(fingers - clr)
+                    .min(palm + hd - clr);
                 let t_min = (x_front + hand.init_bite).max(0.0);
                 if t < t_min {
                     return None;
@@ -292,15 +380,10 @@ pub fn detect(
                     continue;
                 };
                 // The object between the fingers of the open hand.
-                let (lo, hi) = (y0 - w / 2.0, y0 + w / 2.0);
-                let (mut ymin, mut ymax) = (f64::INFINITY, f64::NEG_INFINITY);
-                for q in seg_pts
-                    .iter()
-                    .filter(|q| q.y > lo && q.y < hi && q.x >= h0.x_front && q.x <= h0.t)
-                {
-                    ymin = ymin.min(q.y);
-                    ymax = ymax.max(q.y);
-                }
+                let Some((ymin, ymax)) = extremes(y0 - w / 2.0, y0 + w / 2.0, h0.t) else {
+                    stats.rejected_not_antipodal += 1;
+                    continue;
+                };
                 let width = ymax - ymin;
                 if !(width >= params.min_aperture && width <= w - 2.0 * clr) {
                     stats.rejected_not_antipodal += 1;
@@ -315,16 +398,26 @@ pub fn detect(
                 let (lo, hi) = (yc - w / 2.0, yc + w / 2.0);
                 let inside =
                     |q: &&SlabPoint| q.y > lo && q.y < hi && q.x >= h.x_front && q.x <= h.t;
-                let (mut ymin, mut ymax) = (f64::INFINITY, f64::NEG_INFINITY);
-                for q in seg_pts.iter().filter(inside) {
-                    ymin = ymin.min(q.y);
-                    ymax = ymax.max(q.y);
-                }
+                let Some((ymin, ymax)) = extremes(lo, hi, h.t) else {
+                    stats.rejected_not_antipodal += 1;
+                    continue;
+                };
                 let width = ymax - ymin;
                 if !(width >= params.min_aperture && width <= w - 2.0 * clr) {
                     stats.rejected_not_antipodal += 1;
                     continue;
                 }
+                // The contact regions: only the bins within `contact_band` of each extreme.
+                let (left, right): (&[SlabPoint], &[SlabPoint]) =
+                    if ymin + params.contact_band >= ymax - params.contact_band {
+                        (slice(ymin, ymax), &[])
+                    } else {
+                        (
+                            slice(ymin, ymin + params.contact_band),
+                            slice(ymax - params.contact_band, ymax),
+                        )
+                    };
+                let band_points = || left.iter().chain(right.iter()).filter(inside);
                 let mut sum_cos = [0.0f64; 2];
                 let mut viable = [0usize; 2];
                 let mut count = [0usize; 2];
@@ -338,7 +431,7 @@ pub fn detect(
                         None
                     }
                 };
-                for q in seg_pts.iter().filter(inside) {
+                for q in band_points() {
                     let Some(side) = side_of(q) else { continue };
                     let c = q.nc.abs();
                     sum_cos[side] += c;
@@ -357,7 +450,7 @@ pub fn detect(
                 // (normals estimated elsewhere, from other neighbourhoods, differ by a few
                 // degrees).
                 let mut contact_pt = [None::<(f64, Point3<f64>)>; 2];
-                for q in seg_pts.iter().filter(inside) {
+                for q in band_points() {
                     let Some(side) = side_of(q) else { continue };
                     if q.nc.abs() < cos_contact {
                         continue;

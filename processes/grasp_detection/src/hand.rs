@@ -22,6 +22,12 @@ pub struct HandGeometry {
     pub hand_height: f64,
     /// Minimum depth of the object between the fingers.
     pub init_bite: f64,
+    /// Depth of the hand body behind the fingers (along approach), checked like the fingers.
+    pub palm_depth: f64,
+    /// Width of the hand body along the closing direction.
+    pub palm_width: f64,
+    /// Height of the hand body along the hand axis.
+    pub palm_height: f64,
 }
 
 impl Default for HandGeometry {
@@ -34,6 +40,10 @@ impl Default for HandGeometry {
             hand_depth: 0.06,
             hand_height: 0.02,
             init_bite: 0.01,
+            // The hand body: `gripper_base_link`'s collision box in the URDF.
+            palm_depth: 0.05,
+            palm_width: 0.15,
+            palm_height: 0.05,
         }
     }
 }
@@ -60,6 +70,12 @@ impl HandGeometry {
             return Err(format!(
                 "outer_diameter {} leaves no aperture for two fingers of {}",
                 self.outer_diameter, self.finger_width
+            ));
+        }
+        if self.palm_width < self.outer_diameter || self.palm_height < self.hand_height {
+            return Err(format!(
+                "the palm ({} x {}) must be at least as wide and high as the fingers ({} x {})",
+                self.palm_width, self.palm_height, self.outer_diameter, self.hand_height
             ));
         }
         if self.init_bite >= self.hand_depth {
@@ -116,7 +132,7 @@ impl Default for DetectParams {
             contact_band: 0.004,
             contact_cone_margin_deg: 3.0,
             min_aperture: 0.002,
-            clearance: 0.003,
+            clearance: 0.004,
             seed: 1,
         }
     }

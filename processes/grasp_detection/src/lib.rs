@@ -15,3 +15,5 @@ pub mod hand;
 pub mod pcd;
 pub mod quality;
 pub mod ranking;
+pub mod synthetic;
+pub mod validate;

@@ -42,12 +42,12 @@ fn collides(c: &Candidate, hand: &HandGeometry, points: &[Point3<f64>]) -> Optio
     points.iter().copied().find(|p| {
         let d = p - c.base;
         let (x, y, z) = (d.dot(&c.approach), d.dot(&c.closing), d.dot(&c.hand_axis));
-        if z.abs() > hand.hand_height / 2.0 {
-            return false;
-        }
         let finger = (0.0..=hand.hand_depth).contains(&x)
             && (y.abs() >= w / 2.0 && y.abs() <= w / 2.0 + hand.finger_width);
-        let palm = (-hand.finger_width..0.0).contains(&x) && y.abs() <= hand.outer_diameter / 2.0;
+        let finger = finger && z.abs() <= hand.hand_height / 2.0;
+        let palm = (-hand.palm_depth..0.0).contains(&x)
+            && y.abs() <= hand.palm_width / 2.0
+            && z.abs() <= hand.palm_height / 2.0;
         finger || palm
     })
 }

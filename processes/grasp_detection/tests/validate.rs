@@ -1,0 +1,96 @@
+//! Validation and ranking with the project's default arm on an analytic scene: a 7 cm can
+//! on the ground in front of the robot.
+
+use std::path::PathBuf;
+
+use grasp_detection::candidates::detect;
+use grasp_detection::hand::{DetectParams, HandGeometry};
+use grasp_detection::quality::GeometricScorer;
+use grasp_detection::ranking::RankingWeights;
+use grasp_detection::synthetic::{cylinder, ground};
+use grasp_detection::validate::{GraspValidator, ValidationParams, ValidatorSetup, tcp_pose};
+use nalgebra::Point3;
+use robot_model::load_robot_config;
+
+fn robot_config() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/robots/rescue_arm.toml")
+}
+
+#[test]
+fn grasps_on_a_can_are_reachable_collision_free_and_ranked() {
+    let (robot, cfg) = load_robot_config(&robot_config(), &[]).unwrap();
+    let can = cylinder(Point3::new(0.55, 0.05, 0.0), 0.035, 0.16, 6000);
+    let floor = ground(0.55, 0.05, 0.0, 0.3, 0.006);
+    let hand = HandGeometry::default();
+    let params = DetectParams::default();
+    let scorer = GeometricScorer {
+        friction_cone_deg: params.friction_cone_deg,
+        min_viable: params.min_viable,
+    };
+    let view = Point3::new(0.3, 0.0, 0.8);
+    let (cands, _) = detect(&can, &floor, &view, &hand, &params, &scorer).unwrap();
+    assert!(cands.len() > 50, "{} candidates", cands.len());
+    let tcp = cfg.tcp.isometry();
+    let srdf = cfg
+        .srdf
+        .as_ref()
+        .map(|s| robot_config().parent().unwrap().join(s));
+    let vparams = ValidationParams {
+        budget_ms: 60_000,
+        ..ValidationParams::default()
+    };
+    let mut v = GraspValidator::new(
+        &robot,
+        ValidatorSetup {
+            tip: &cfg.tcp.parent_link,
+            tip_from_tcp: tcp,
+            srdf: srdf.as_deref(),
+            ik: cfg.ik.options(),
+            hand,
+            params: vparams,
+            weights: RankingWeights::default(),
+        },
+    )
+    .unwrap();
+    let home = cfg.home_configuration(&robot).unwrap();
+    let mut map = can.clone();
+    map.extend_from_slice(&floor);
+    let (valid, rej) = v.validate(&cands, &map, &home);
+    assert!(!valid.is_empty(), "no valid grasp: {rej:?}");
+    assert!(
+        rej.ik + rej.collision + rej.limits > 0,
+        "some candidates must fail on a real arm: {rej:?}"
+    );
+    let chain = robot.chain(&cfg.tcp.parent_link, Some(&tcp)).unwrap();
+    for g in &valid {
+        // The IK solutions put the TCP where the grasp says.
+        let (_, at) = chain.jacobian(&g.q_grasp);
+        let want = tcp_pose(&g.candidate, &hand);
+        assert!((at.translation.vector - want.translation.vector).norm() < 1e-4);
+        assert!(at.rotation.angle_to(&want.rotation) < 1e-3);
+        assert!(
+            robot.within_limits(&g.q_grasp).unwrap() && robot.within_limits(&g.q_pregrasp).unwrap()
+        );
+        // The pre-grasp backs off along the approach.
+        let d = g.base_from_grasp.translation.vector - g.base_from_pregrasp.translation.vector;
+        assert!(
+            (d.normalize() - g.candidate.approach).norm() < 1e-9 && (d.norm() - 0.10).abs() < 1e-9
+        );
+        let t = g.terms;
+        assert!(t.q_sing > 0.0 && t.q_com > 0.0 && t.q_lim >= 0.0);
+        let w = RankingWeights::default();
+        assert!(
+            (t.q_grasp - t.q_sing * (t.q_gpd - w.lambda_com * t.q_com - w.lambda_lim * t.q_lim))
+                .abs()
+                < 1e-12
+        );
+        // Nothing approaches from below the ground.
+        assert!(g.candidate.approach.z < 0.3);
+    }
+    assert!(
+        valid
+            .windows(2)
+            .all(|w| w[0].terms.q_grasp >= w[1].terms.q_grasp),
+        "ranked best first"
+    );
+}
