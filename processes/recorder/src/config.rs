@@ -53,6 +53,9 @@ pub struct RecorderConfig {
     /// Also write Foxglove well-known schemas (images, transforms, calibration) next to the
     /// raw channels, so that the file opens in Foxglove with images and a 3D view.
     pub foxglove: bool,
+    /// Robot model config (`config/robots/<robot>.toml`) for the link transforms derived from
+    /// joint states; relative paths are relative to the working folder; `None`: no link poses.
+    pub robot: Option<std::path::PathBuf>,
 }
 
 impl Default for RecorderConfig {
@@ -69,6 +72,7 @@ impl Default for RecorderConfig {
             exclude: Vec::new(),
             health: true,
             foxglove: true,
+            robot: None,
         }
     }
 }

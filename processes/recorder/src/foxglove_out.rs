@@ -9,6 +9,7 @@
 //! | --- | --- |
 //! | `DepthFrame` | `image` (`foxglove.RawImage`, `16UC1`, mm), `calibration` (`foxglove.CameraCalibration`), `tf` (`foxglove.FrameTransform` world -> camera) |
 //! | `LabelFrame` | `image` (`foxglove.RawImage`, `16UC1` segment ids), `calibration` |
+//! | `JointState` | `tf` (`foxglove.FrameTransforms`: `world` -> robot root, root -> every link, by forward kinematics of the robot model) |
 //!
 //! Map blocks, segments and grasp candidates get their `foxglove.PointCloud` /
 //! `foxglove.SceneUpdate` channels when the processes producing them exist.
@@ -18,9 +19,9 @@ use std::sync::OnceLock;
 
 use foxglove::Encode;
 use foxglove::messages::{
-    CameraCalibration, FrameTransform, Quaternion, RawImage, Timestamp, Vector3,
+    CameraCalibration, FrameTransform, FrameTransforms, Quaternion, RawImage, Timestamp, Vector3,
 };
-use shared_types::{CameraIntrinsics, DepthFrame, Header, LabelFrame, Pose};
+use shared_types::{CameraIntrinsics, DepthFrame, Header, JointState, LabelFrame, Pose};
 
 /// A Foxglove schema as MCAP needs it.
 #[derive(Debug)]
@@ -77,6 +78,7 @@ fn encode<T: Encode>(
 static RAW_IMAGE: OnceLock<FoxSchema> = OnceLock::new();
 static CALIBRATION: OnceLock<FoxSchema> = OnceLock::new();
 static TRANSFORM: OnceLock<FoxSchema> = OnceLock::new();
+static TRANSFORMS: OnceLock<FoxSchema> = OnceLock::new();
 
 fn timestamp(h: &Header) -> Timestamp {
     let sec = u32::try_from(h.stamp_ns / 1_000_000_000).unwrap_or(u32::MAX);
@@ -131,8 +133,81 @@ fn transform(h: &Header, parent: &str, pose: &Pose) -> FrameTransform {
 /// The frame the poses of camera messages are given in.
 pub const WORLD_FRAME: &str = "world";
 
-/// The Foxglove messages derived from a pipeline message (none for types without a
-/// Foxglove equivalent yet).
+/// Derives Foxglove messages from pipeline messages; holds the robot model for link poses.
+#[derive(Debug, Default)]
+pub struct Deriver {
+    robot: Option<robot_model::Robot>,
+    world_from_root: nalgebra::Isometry3<f64>,
+}
+
+fn pose_of(iso: &nalgebra::Isometry3<f64>) -> Pose {
+    let t = iso.translation.vector;
+    let q = iso.rotation.coords;
+    Pose {
+        translation_m: [t.x, t.y, t.z],
+        rotation_xyzw: [q.x, q.y, q.z, q.w],
+    }
+}
+
+impl Deriver {
+    /// A deriver; with a robot, joint states become link transforms (`world_from_root` places
+    /// the robot's root link in the world).
+    pub fn new(
+        robot: Option<robot_model::Robot>,
+        world_from_root: nalgebra::Isometry3<f64>,
+    ) -> Self {
+        Self {
+            robot,
+            world_from_root,
+        }
+    }
+
+    /// The Foxglove messages derived from a pipeline message (none for types without a
+    /// Foxglove equivalent yet).
+    pub fn derive(&self, msg: &dyn Any) -> Vec<FoxMessage> {
+        if let (Some(js), Some(robot)) = (msg.downcast_ref::<JointState>(), &self.robot) {
+            return self.link_transforms(js, robot).into_iter().collect();
+        }
+        derive(msg)
+    }
+
+    fn link_transforms(&self, js: &JointState, robot: &robot_model::Robot) -> Option<FoxMessage> {
+        let names = robot.joint_names();
+        let mut q = vec![0.0; names.len()];
+        let n = (js.joint_count as usize).min(js.names.len());
+        for (i, name) in names.iter().enumerate() {
+            if let Some(k) = (0..n).find(|&k| js.names[k].as_str() == *name) {
+                q[i] = js.position[k];
+            } else if i < n && js.names[i].as_str().is_empty() {
+                q[i] = js.position[i];
+            }
+        }
+        let poses = robot.forward_kinematics(&q).ok()?;
+        let root = robot.root_link().to_string();
+        let mut header = js.header;
+        header.frame_id = shared_types::FrameId::truncating(&root);
+        let mut transforms = vec![transform(
+            &header,
+            WORLD_FRAME,
+            &pose_of(&self.world_from_root),
+        )];
+        for (link, pose) in robot.links().iter().zip(&poses) {
+            if link.name == root {
+                continue;
+            }
+            let mut h = js.header;
+            h.frame_id = shared_types::FrameId::truncating(&link.name);
+            transforms.push(transform(&h, &root, &pose_of(pose)));
+        }
+        encode(
+            "tf",
+            schema_of::<FrameTransforms>(&TRANSFORMS),
+            &FrameTransforms { transforms },
+        )
+    }
+}
+
+/// The Foxglove messages derived from a camera message (no robot model needed).
 pub fn derive(msg: &dyn Any) -> Vec<FoxMessage> {
     let raw = schema_of::<RawImage>(&RAW_IMAGE);
     let cal = schema_of::<CameraCalibration>(&CALIBRATION);

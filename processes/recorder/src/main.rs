@@ -187,7 +187,7 @@ trait RecordedTopic {
         &self,
         index: usize,
         rec: &mut Recording,
-        foxglove: bool,
+        foxglove: Option<&recorder::foxglove_out::Deriver>,
     ) -> Result<u64, TransportError>;
     fn dropped(&self) -> u64;
 }
@@ -203,17 +203,15 @@ impl<T: Message> RecordedTopic for Typed<T> {
         &self,
         index: usize,
         rec: &mut Recording,
-        foxglove: bool,
+        foxglove: Option<&recorder::foxglove_out::Deriver>,
     ) -> Result<u64, TransportError> {
         let mut n = 0;
         while let Some(sample) = self.0.receive()? {
             let log_time = shared_types::now_ns();
             let msg: &T = sample.payload();
-            let fox = if foxglove {
-                recorder::foxglove_out::derive(msg as &dyn Any)
-            } else {
-                Vec::new()
-            };
+            let fox = foxglove
+                .map(|d| d.derive(msg as &dyn Any))
+                .unwrap_or_default();
             let h = msg.header();
             // A write error stops the recording (reported in the health); keep draining so
             // that publishers are never held up.
@@ -310,7 +308,24 @@ fn record(config: RecorderConfig, out: Option<PathBuf>) -> anyhow::Result<ExitCo
         .unwrap_or_else(|| pipeline.pipeline.name.clone());
     let (channels, subs): (Vec<_>, Vec<_>) = topics.into_iter().unzip();
     let tick = Duration::from_millis(config.chunk_max_age_ms.clamp(10, 1000) / 2);
-    let foxglove = config.foxglove;
+    let deriver = if config.foxglove {
+        let robot = match &config.robot {
+            Some(path) => Some(
+                robot_model::load_robot_config(path, &[])
+                    .with_context(|| {
+                        format!("loading the robot model {} for link poses", path.display())
+                    })?
+                    .0,
+            ),
+            None => None,
+        };
+        Some(recorder::foxglove_out::Deriver::new(
+            robot,
+            nalgebra::Isometry3::identity(),
+        ))
+    } else {
+        None
+    };
     let mut rec = Recording::create(&out, &prefix, &pipeline.pipeline.name, config, channels)
         .with_context(|| format!("starting a recording in {}", out.display()))?;
     tracing::info!(topics = subs.len(), dir = %out.display(), "recording");
@@ -319,7 +334,7 @@ fn record(config: RecorderConfig, out: Option<PathBuf>) -> anyhow::Result<ExitCo
     let mut received = 0u64;
     let result = rt.run(&inputs, Some(tick), |rt, _wake| {
         for (i, s) in subs.iter().enumerate() {
-            received += s.drain(i, &mut rec, foxglove)?;
+            received += s.drain(i, &mut rec, deriver.as_ref())?;
             let d = s.dropped();
             if d > seen_drops[i] {
                 rec.add_dropped(i, d - seen_drops[i]);

@@ -245,3 +245,47 @@ fn a_full_disk_stops_the_recording_cleanly() {
         count_messages(&data)
     );
 }
+
+#[test]
+fn joint_states_become_link_transforms_with_the_robot_model() {
+    let cfg = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../config/robots/rescue_arm.toml");
+    let (robot, rc) = robot_model::load_robot_config(&cfg, &[]).unwrap();
+    let home = rc.home_configuration(&robot).unwrap();
+    let names: Vec<String> = robot.joint_names().iter().map(|s| s.to_string()).collect();
+    let expected_links = robot.links().len();
+    let deriver =
+        recorder::foxglove_out::Deriver::new(Some(robot), nalgebra::Isometry3::identity());
+    let dir = Scratch::new("tf");
+    let chans = vec![channel::<shared_types::JointState>("joint_states")];
+    let mut rec = Recording::create(&dir.0, "test", "unit", config(), chans).unwrap();
+    for seq in 0..3u64 {
+        let mut js: shared_types::JointState = bytemuck::Zeroable::zeroed();
+        js.header.sequence = seq;
+        js.header.stamp_ns = 1_765_000_000_000_000_000 + seq;
+        js.joint_count = names.len() as u32;
+        for (i, n) in names.iter().enumerate() {
+            js.names[i] = shared_types::Name::new(n).unwrap();
+            js.position[i] = home[i] + 0.01 * seq as f64;
+        }
+        let fox = deriver.derive(&js);
+        assert_eq!(fox.len(), 1);
+        // world -> root, then root -> every other link.
+        let decoded: foxglove::messages::FrameTransforms =
+            prost::Message::decode(&fox[0].data[..]).unwrap();
+        assert_eq!(decoded.transforms.len(), expected_links);
+        let wire = shared_types::Message::wire_bytes(&js);
+        rec.write(0, js.header.stamp_ns, js.header.stamp_ns, seq, wire, &fox)
+            .unwrap();
+    }
+    let file = rec.finish().unwrap().remove(0);
+    let f = file.to_str().unwrap();
+    python_check(&[
+        f,
+        "--expect",
+        "/joint_states=3",
+        "--expect",
+        "/joint_states/tf=3",
+        "--require-foxglove",
+    ]);
+}

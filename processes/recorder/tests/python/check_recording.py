@@ -92,8 +92,9 @@ def main():
                 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
                 from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
                 from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
+                from foxglove_schemas_protobuf.FrameTransforms_pb2 import FrameTransforms
                 kinds = {"foxglove.RawImage": RawImage, "foxglove.FrameTransform": FrameTransform,
-                         "foxglove.CameraCalibration": CameraCalibration}
+                         "foxglove.CameraCalibration": CameraCalibration, "foxglove.FrameTransforms": FrameTransforms}
                 cls = kinds.get(schema.name)
                 if cls is None:
                     errors.append(f"{channel.topic}: unexpected schema {schema.name}")
@@ -105,11 +106,14 @@ def main():
                         errors.append(f"{channel.topic}: inconsistent RawImage {m.width}x{m.height} step {m.step} {m.encoding}")
                     if "/depth" in channel.topic:
                         images.append((m.timestamp.seconds * 1_000_000_000 + m.timestamp.nanos, bytes(m.data)))
-                if schema.name == "foxglove.FrameTransform":
-                    q = m.rotation
+                transforms = [m] if schema.name == "foxglove.FrameTransform" else list(getattr(m, "transforms", []))
+                if schema.name == "foxglove.FrameTransforms" and len(transforms) < 2:
+                    errors.append(f"{channel.topic}: only {len(transforms)} link transforms")
+                for tf in transforms:
+                    q = tf.rotation
                     n = q.x * q.x + q.y * q.y + q.z * q.z + q.w * q.w
-                    if abs(n - 1.0) > 1e-6 or not m.child_frame_id:
-                        errors.append(f"{channel.topic}: bad transform {m}")
+                    if abs(n - 1.0) > 1e-6 or not tf.child_frame_id or not tf.parent_frame_id:
+                        errors.append(f"{channel.topic}: bad transform {tf}")
                 fox_decoded += 1
     for t, img in images:
         raw = depth_by_time.get(t)
