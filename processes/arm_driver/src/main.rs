@@ -1,0 +1,315 @@
+//! `arm_driver`: the CANopen arm driver as a pipeline process.
+//!
+//! Thin wiring of the `arm_driver` library: config files, the bus, the pipeline topics
+//! (`trajectory`, `operator_commands` in; `joint_states`, the raw CAN log out), heartbeat
+//! and an orderly quick stop on SIGTERM.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use arm_driver::config::DriverConfig;
+use arm_driver::driver::{Driver, DriverSettings, FrameUse, JointSample};
+use canbus::{BusKind, CanBus, CanFrameLog, Event, LinkState, LoggedFrame, log_flags};
+use canopen::config::NetworkConfig;
+use clap::Parser;
+use shared_types::{
+    FrameId, HealthState, JointState, JointTrajectory, MAX_JOINTS, Name, OperatorCommand,
+};
+use transport::{Input, Publisher, Runtime};
+
+const ABOUT: &str = "CANopen (CiA 402) arm driver: brings the drives up, streams trajectories \
+at the SYNC rate, publishes joint states.";
+
+const LONG_ABOUT: &str = "CANopen (CiA 402) arm driver: brings the drives up, streams \
+trajectories at the SYNC rate, publishes joint states.
+
+It joins the pipeline named by RG_PIPELINE_CONFIG (default config/pipeline.toml) as \
+RG_PROCESS_NAME (default arm_driver). It brings every drive of the network file \
+(config/canopen.toml) to Operation Enabled in cyclic synchronous position mode, is the SYNC \
+producer, executes JointTrajectory messages from topic `trajectory` (checked against the \
+limits first), publishes JointState on `joint_states` from the drives' TPDOs and every CAN \
+frame on the raw log topic (`can_log_topic`, default `can_frames`).
+
+It quick-stops the drives on a lost heartbeat, an EMCY, error frames or bus-off, an \
+OperatorCommand Abort on `operator_commands`, and SIGTERM (then exits 0). An OperatorCommand \
+Reset clears a latched stop. The bus is `[can] bus = \"virtual\" | \"socketcan\"` and \
+`interface` in config/arm_driver.toml.";
+
+#[derive(Parser, Debug)]
+#[command(version, about = ABOUT, long_about = LONG_ABOUT)]
+struct Args {
+    /// The driver config (TOML). Default: arm_driver.toml next to the pipeline file named
+    /// by RG_PIPELINE_CONFIG, else config/arm_driver.toml.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override of `[can] interface`.
+    #[arg(long)]
+    interface: Option<String>,
+    /// Override of `[can] bus`: virtual or socketcan.
+    #[arg(long, value_parser = parse_bus)]
+    bus: Option<BusKind>,
+    /// Override of `sync_rate_hz` (250..=1000).
+    #[arg(long)]
+    sync_rate_hz: Option<f64>,
+}
+
+fn parse_bus(s: &str) -> Result<BusKind, String> {
+    match s {
+        "virtual" => Ok(BusKind::Virtual),
+        "socketcan" => Ok(BusKind::Socketcan),
+        _ => Err(format!("expected `virtual` or `socketcan`, found {s:?}")),
+    }
+}
+
+fn default_config() -> PathBuf {
+    std::env::var_os(transport::ENV_PIPELINE_CONFIG)
+        .map(PathBuf::from)
+        .and_then(|p| p.parent().map(|d| d.join("arm_driver.toml")))
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| PathBuf::from("config/arm_driver.toml"))
+}
+
+fn load<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(transport::config::parse_toml(&text, path)?)
+}
+
+/// Batches every frame the driver sends and receives into `CanFrameLog` samples.
+struct FrameLog {
+    publisher: Option<Publisher<CanFrameLog>>,
+    iface: String,
+    frames: Vec<LoggedFrame>,
+    oldest: Option<Instant>,
+    dropped: u32,
+}
+
+impl FrameLog {
+    fn push(&mut self, f: LoggedFrame, now: Instant) {
+        if self.publisher.is_none() {
+            return;
+        }
+        self.oldest.get_or_insert(now);
+        self.frames.push(f);
+        if self.frames.len() >= canbus::MAX_LOGGED_FRAMES {
+            self.flush();
+        }
+    }
+
+    fn flush_if_due(&mut self, now: Instant) {
+        if self
+            .oldest
+            .is_some_and(|t| now.duration_since(t) >= Duration::from_millis(10))
+        {
+            self.flush();
+        }
+    }
+
+    fn flush(&mut self) {
+        self.oldest = None;
+        let Some(p) = &self.publisher else { return };
+        if self.frames.is_empty() {
+            return;
+        }
+        let n = self.frames.len();
+        let r = p.loan().and_then(|mut s| {
+            s.header.stamp_ns = shared_types::now_ns();
+            s.header.frame_id = FrameId::truncating(&self.iface);
+            s.source_id = u64::from(std::process::id());
+            s.frame_count = n as u32;
+            s.dropped_frames = self.dropped;
+            s.frames[..n].copy_from_slice(&self.frames);
+            s.send()
+        });
+        if r.is_err() {
+            self.dropped = self.dropped.saturating_add(n as u32);
+        }
+        self.frames.clear();
+    }
+}
+
+fn publish_state(
+    p: &Publisher<JointState>,
+    names: &[String],
+    s: &JointSample,
+) -> anyhow::Result<()> {
+    p.publish_with(|m| {
+        m.header.stamp_ns = s.stamp_ns;
+        m.header.frame_id = FrameId::truncating("base_link");
+        let n = s.position.len().min(MAX_JOINTS);
+        m.joint_count = n as u32;
+        m.fault_mask = s.fault_mask;
+        for (i, name) in names.iter().enumerate().take(n) {
+            m.names[i] = Name::truncating(name);
+            m.position[i] = s.position[i];
+            m.velocity[i] = s.velocity[i];
+            m.effort[i] = s.effort[i];
+        }
+    })?;
+    Ok(())
+}
+
+fn main() -> anyhow::Result<()> {
+    transport::init_logging();
+    let args = Args::parse();
+    let config_path = args.config.clone().unwrap_or_else(default_config);
+    let mut config: DriverConfig = load(&config_path)?;
+    if let Some(i) = &args.interface {
+        config.can.interface.clone_from(i);
+    }
+    if let Some(b) = args.bus {
+        config.can.bus = b;
+    }
+    if let Some(r) = args.sync_rate_hz {
+        config.sync_rate_hz = r;
+    }
+    config
+        .validate()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
+    let base = config_path.parent().unwrap_or(Path::new("."));
+    let network_path = base.join(&config.network);
+    let network = load::<NetworkConfig>(&network_path)?
+        .validate(MAX_JOINTS)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", network_path.display()))?;
+    let settings = DriverSettings {
+        sync_period: config.sync_period(),
+        limits: config.limits.clone(),
+        bring_up: config.bring_up.clone(),
+        shutdown_timeout: Duration::from_millis(config.shutdown_timeout_ms.into()),
+    };
+    let mut driver = Driver::new(&network, settings, Instant::now()).with_context(|| {
+        format!(
+            "{}: the driver cannot run this network",
+            network_path.display()
+        )
+    })?;
+    let names: Vec<String> = driver.axes().map(|a| a.name.clone()).collect();
+
+    if let Err(e) = canbus::set_realtime_priority(config.realtime_priority) {
+        tracing::warn!(
+            "cannot run with SCHED_FIFO priority {}: {e}; the driver runs with normal scheduling",
+            config.realtime_priority
+        );
+    }
+    let rt = Runtime::from_env("arm_driver").context("joining the pipeline")?;
+    let trajectories = rt.subscriber::<JointTrajectory>("trajectory")?;
+    let operator = rt.subscriber::<OperatorCommand>("operator_commands")?;
+    let states = rt.publisher::<JointState>("joint_states")?;
+    let mut log = FrameLog {
+        publisher: if config.can_log_topic.is_empty() {
+            None
+        } else {
+            Some(rt.publisher::<CanFrameLog>(&config.can_log_topic)?)
+        },
+        iface: config.can.interface.clone(),
+        frames: Vec::with_capacity(canbus::MAX_LOGGED_FRAMES),
+        oldest: None,
+        dropped: 0,
+    };
+    let prefix = rt.config().config.pipeline.service_prefix.clone();
+    let mut bus = canbus::open_bus(&config.can, rt.node(), &prefix)
+        .with_context(|| format!("opening CAN interface {}", config.can.interface))?;
+    if bus.link() == LinkState::Down {
+        driver.on_link(false, Instant::now());
+    }
+    tracing::info!(
+        drives = names.len(),
+        interface = %config.can.interface,
+        bus = ?config.can.bus,
+        sync_rate_hz = config.sync_rate_hz,
+        "driving"
+    );
+    let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
+    let mut next_heartbeat = Instant::now();
+    let mut out = Vec::new();
+    loop {
+        let now = Instant::now();
+        if transport::shutdown_requested() {
+            driver.request_shutdown(now);
+        }
+        if driver.shutdown_complete(now) {
+            break;
+        }
+        while let Some(t) = trajectories.receive()? {
+            match driver.on_trajectory(&t, now, shared_types::now_ns()) {
+                Ok(id) => tracing::info!(id, points = t.point_count, "executing trajectory"),
+                Err(e) => {
+                    rt.count_error();
+                    tracing::warn!("{e}");
+                }
+            }
+        }
+        while let Some(c) = operator.receive()? {
+            match c.kind() {
+                Ok(kind) => driver.on_operator(kind, now),
+                Err(e) => tracing::warn!("operator command: {e}"),
+            }
+        }
+        driver.poll(now, &mut out);
+        for f in out.drain(..) {
+            match bus.send(&f) {
+                Ok(()) => log.push(
+                    LoggedFrame::from_frame(&f, shared_types::now_ns(), log_flags::TX),
+                    now,
+                ),
+                Err(canbus::BusError::Down(_)) => {}
+                Err(e) => {
+                    rt.count_error();
+                    tracing::warn!("{e}");
+                }
+            }
+        }
+        if let Some(s) = driver.take_sample() {
+            publish_state(&states, &names, &s)?;
+        }
+        for e in driver.take_events() {
+            tracing::warn!("{e}");
+        }
+        if now >= next_heartbeat {
+            next_heartbeat = now + heartbeat_period;
+            let (state, detail) = driver.health(now);
+            rt.set_state(state, &detail);
+            rt.heartbeat().context("heartbeat")?;
+            trajectories.drain_wakeups();
+            operator.drain_wakeups();
+        }
+        log.flush_if_due(now);
+        let deadline = driver.next_deadline().min(next_heartbeat);
+        let mut timeout = deadline.saturating_duration_since(Instant::now());
+        // Handle everything that is pending before the next deadline check.
+        for _ in 0..64 {
+            let Some(ev) = bus.recv(timeout).context("CAN bus")? else {
+                break;
+            };
+            timeout = Duration::ZERO;
+            let now = Instant::now();
+            match ev {
+                Event::Frame { frame, stamp_ns } => {
+                    let used = driver.on_frame(&frame, now, stamp_ns);
+                    let flags = if used == FrameUse::Used {
+                        0
+                    } else {
+                        log_flags::IGNORED
+                    };
+                    log.push(LoggedFrame::from_frame(&frame, stamp_ns, flags), now);
+                }
+                Event::Error { error, stamp_ns } => {
+                    driver.on_error_frame(&error, now);
+                    log.push(LoggedFrame::from_error(&error, stamp_ns, 0), now);
+                }
+                Event::Link(state) => driver.on_link(state == LinkState::Up, now),
+            }
+        }
+    }
+    log.flush();
+    let (_, detail) = driver.health(Instant::now());
+    rt.set_state(HealthState::Stopping, &detail);
+    let _ = rt.heartbeat();
+    if bus.link() == LinkState::Up {
+        tracing::info!("drives quick-stopped; terminated in order");
+    } else {
+        tracing::warn!("terminated with the CAN link down: the drives stop on their RPDO time-out");
+    }
+    Ok(())
+}

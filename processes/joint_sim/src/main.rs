@@ -1,0 +1,224 @@
+//! `joint_sim`: simulated arm drives and gripper on a CAN bus, as a pipeline process.
+//!
+//! Thin wiring of the `joint_sim` library: config files, the bus, the control socket, the
+//! pipeline heartbeat.
+
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use canbus::{BusKind, CanBus, Event};
+use canopen::config::NetworkConfig;
+use clap::Parser;
+use joint_sim::config::SimConfig;
+use joint_sim::control::FaultCommand;
+use joint_sim::sim::Simulator;
+use shared_types::HealthState;
+use transport::Runtime;
+
+const ABOUT: &str = "Simulated CiA 402 arm drives and gripper on a CAN bus (SocketCAN or the \
+virtual bus), with fault injection.";
+
+const LONG_ABOUT: &str = "Simulated CiA 402 arm drives and gripper on a CAN bus (SocketCAN or \
+the virtual bus), with fault injection.
+
+It joins the pipeline named by RG_PIPELINE_CONFIG (default config/pipeline.toml) as \
+RG_PROCESS_NAME (default joint_sim), simulates every drive of the network file \
+(config/canopen.toml) on the bus of its config ([can] bus = \"virtual\" | \"socketcan\", \
+interface) and heartbeats to the supervisor.
+
+Faults are injected from [[fault]] entries of the config, from --fault AT_MS:COMMAND, or at \
+run time by sending a command as one datagram to the control socket (--control PATH), which \
+answers with one datagram, e.g. with socat:
+
+  echo 'drop-heartbeat 3' | socat - UNIX-SENDTO:/tmp/joint_sim.sock,bind=/tmp/me.sock
+
+Commands: drop-heartbeat N, resume-heartbeat N, fault N [HEXCODE], block N, unblock N, \
+slow N MS, silence N, unsilence N, reset N, clear, status (N: node id or `all`).";
+
+#[derive(Parser, Debug)]
+#[command(version, about = ABOUT, long_about = LONG_ABOUT)]
+struct Args {
+    /// The simulator config (TOML). Default: joint_sim.toml next to the pipeline file named
+    /// by RG_PIPELINE_CONFIG, else config/joint_sim.toml.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Override of `[can] interface`.
+    #[arg(long)]
+    interface: Option<String>,
+    /// Override of `[can] bus`: virtual or socketcan.
+    #[arg(long, value_parser = parse_bus)]
+    bus: Option<BusKind>,
+    /// Unix datagram socket for runtime fault injection (overrides `control_socket`).
+    #[arg(long)]
+    control: Option<PathBuf>,
+    /// A fault at a time after start, AT_MS:COMMAND, e.g. `2000:drop-heartbeat 3`
+    /// (repeatable).
+    #[arg(long = "fault", value_parser = FaultCommand::parse_scheduled)]
+    faults: Vec<(u64, FaultCommand)>,
+}
+
+fn parse_bus(s: &str) -> Result<BusKind, String> {
+    match s {
+        "virtual" => Ok(BusKind::Virtual),
+        "socketcan" => Ok(BusKind::Socketcan),
+        _ => Err(format!("expected `virtual` or `socketcan`, found {s:?}")),
+    }
+}
+
+fn default_config() -> PathBuf {
+    std::env::var_os(transport::ENV_PIPELINE_CONFIG)
+        .map(PathBuf::from)
+        .and_then(|p| p.parent().map(|d| d.join("joint_sim.toml")))
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| PathBuf::from("config/joint_sim.toml"))
+}
+
+fn load<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    Ok(transport::config::parse_toml(&text, path)?)
+}
+
+/// The control socket: commands in, replies out, never blocking the loop.
+struct Control {
+    socket: UnixDatagram,
+    path: PathBuf,
+}
+
+impl Control {
+    fn bind(path: &Path) -> anyhow::Result<Self> {
+        let _ = std::fs::remove_file(path);
+        let socket = UnixDatagram::bind(path)
+            .with_context(|| format!("binding the control socket {}", path.display()))?;
+        socket.set_nonblocking(true)?;
+        Ok(Self {
+            socket,
+            path: path.to_path_buf(),
+        })
+    }
+
+    fn poll(&self, sim: &mut Simulator, now: Instant) {
+        let mut buf = [0u8; 512];
+        while let Ok((n, from)) = self.socket.recv_from(&mut buf) {
+            let text = String::from_utf8_lossy(&buf[..n]);
+            let reply = match FaultCommand::parse(text.trim()) {
+                Ok(cmd) => {
+                    tracing::warn!("control: {}", text.trim());
+                    sim.apply(cmd, now)
+                }
+                Err(e) => format!("error: {e}"),
+            };
+            if let Some(p) = from.as_pathname() {
+                let _ = self.socket.send_to(reply.as_bytes(), p);
+            }
+        }
+    }
+}
+
+impl Drop for Control {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
+}
+
+fn main() -> anyhow::Result<()> {
+    transport::init_logging();
+    let args = Args::parse();
+    let config_path = args.config.clone().unwrap_or_else(default_config);
+    let mut config: SimConfig = load(&config_path)?;
+    if let Some(i) = &args.interface {
+        config.can.interface.clone_from(i);
+    }
+    if let Some(b) = args.bus {
+        config.can.bus = b;
+    }
+    let mut schedule = config
+        .validate()
+        .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
+    schedule.extend(args.faults.iter().copied());
+    let base = config_path.parent().unwrap_or(Path::new("."));
+    let network_path = base.join(&config.network);
+    let network = load::<NetworkConfig>(&network_path)?
+        .validate(shared_types::MAX_JOINTS)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", network_path.display()))?;
+
+    if let Err(e) = canbus::set_realtime_priority(config.realtime_priority) {
+        tracing::warn!(
+            "cannot run with SCHED_FIFO priority {}: {e}; the simulator runs with normal scheduling",
+            config.realtime_priority
+        );
+    }
+    let rt = Runtime::from_env("joint_sim").context("joining the pipeline")?;
+    let prefix = rt.config().config.pipeline.service_prefix.clone();
+    let mut bus = canbus::open_bus(&config.can, rt.node(), &prefix)
+        .with_context(|| format!("opening CAN interface {}", config.can.interface))?;
+    let control = args
+        .control
+        .as_ref()
+        .or(config.control_socket.as_ref())
+        .map(|p| Control::bind(p))
+        .transpose()?;
+    let mut sim = Simulator::new(&network, &config.sim, schedule, Instant::now());
+    tracing::info!(
+        drives = network.axes.len(),
+        interface = %config.can.interface,
+        bus = ?config.can.bus,
+        "simulating"
+    );
+    rt.set_state(HealthState::Running, "");
+    let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
+    let mut next_heartbeat = Instant::now();
+    let mut out = Vec::new();
+    let mut tx_errors = 0u64;
+    while !transport::shutdown_requested() {
+        let now = Instant::now();
+        if let Some(c) = &control {
+            c.poll(&mut sim, now);
+        }
+        sim.poll(now, &mut out);
+        for f in out.drain(..) {
+            if bus.send(&f).is_err() {
+                tx_errors += 1;
+            }
+        }
+        if now >= next_heartbeat {
+            next_heartbeat = now + heartbeat_period;
+            let drives = sim.drives();
+            let enabled = drives
+                .iter()
+                .filter(|d| d.power_state().is_enabled())
+                .count();
+            let stats = bus.stats();
+            rt.set_state(
+                HealthState::Running,
+                &format!(
+                    "drives={} enabled={enabled} link={:?} rx={} tx={} tx_errors={tx_errors} foreign={}",
+                    drives.len(),
+                    bus.link(),
+                    stats.rx_frames,
+                    stats.tx_frames,
+                    sim.foreign_frames()
+                ),
+            );
+            rt.heartbeat().context("heartbeat")?;
+        }
+        let deadline = sim
+            .next_deadline()
+            .unwrap_or(now + Duration::from_millis(5))
+            .min(next_heartbeat)
+            .min(now + Duration::from_millis(5));
+        match bus.recv(deadline.saturating_duration_since(Instant::now())) {
+            Ok(Some(Event::Frame { frame, .. })) => sim.on_frame(&frame, Instant::now()),
+            Ok(Some(Event::Error { error, .. })) => tracing::debug!("{error}"),
+            Ok(Some(Event::Link(state))) => tracing::warn!("link {state:?}"),
+            Ok(None) => {}
+            Err(e) => bail!("CAN bus: {e}"),
+        }
+    }
+    rt.set_state(HealthState::Stopping, "termination requested");
+    let _ = rt.heartbeat();
+    tracing::info!("terminated in order");
+    Ok(())
+}
