@@ -175,6 +175,12 @@ describe!(ProcessHealth, [
 ]);
 describe!(ProbeSample, [header: "", pid: "", start_count: "count", monotonic_ns: "ns, CLOCK_MONOTONIC"]);
 
+describe!(LoggedCanFrame, [
+    stamp_ns: "ns since UNIX epoch, CLOCK_REALTIME", can_id: "Linux can_id: id, EFF 1<<31, RTR 1<<30, ERR 1<<29",
+    len: "bytes", flags: "bit0 TX, bit1 IGNORED, bit2 ERROR", reserved: "", data: "first len valid",
+]);
+describe!(CanFrameLog, [header: "", source_id: "", frame_count: "count", dropped_frames: "count, cumulative", frames: "first frame_count valid"]);
+
 /// The layout as a JSON document (the recorder's MCAP schema data).
 pub fn layout_json<T: Describe>() -> String {
     serde_json::to_string(&T::layout()).expect("layouts serialise")

@@ -17,6 +17,7 @@
 //! tests in `tests/layout.rs` pin sizes and offsets so that this cannot happen by accident.
 #![warn(missing_docs)]
 
+mod can_frames;
 mod depth_frame;
 mod fixed_string;
 mod geometry;
@@ -33,6 +34,7 @@ mod registry;
 mod segment_table;
 mod voxel_block_batch;
 
+pub use can_frames::{CanFrameLog, LoggedCanFrame, MAX_LOGGED_FRAMES, can_flags};
 pub use depth_frame::{DepthFrame, MAX_DEPTH_HEIGHT, MAX_DEPTH_PIXELS, MAX_DEPTH_WIDTH};
 pub use fixed_string::{FixedStringError, FrameId, Name, Text};
 pub use geometry::{CameraIntrinsics, Pose};

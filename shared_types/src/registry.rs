@@ -38,4 +38,5 @@ registry!(
     OperatorCommand,
     ProcessHealth,
     ProbeSample,
+    CanFrameLog,
 );

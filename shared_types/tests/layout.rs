@@ -127,6 +127,17 @@ fn operator_health_probe() {
 }
 
 #[test]
+fn can_frames() {
+    check!(LoggedCanFrame, 24, 8, "rescue_grasp/LoggedCanFrame/v1", [
+        stamp_ns => 0, can_id => 8, len => 12, flags => 13, reserved => 14, data => 16,
+    ]);
+    check!(CanFrameLog, 1600, 8, "rescue_grasp/CanFrames/v1", [
+        header => 0, source_id => 48, frame_count => 56, dropped_frames => 60, frames => 64,
+    ]);
+    message_name::<CanFrameLog>();
+}
+
+#[test]
 fn enums_reject_unknown_values() {
     let mut cmd = OperatorCommand {
         kind: 2,

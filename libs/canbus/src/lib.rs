@@ -21,7 +21,9 @@ mod frame_log;
 mod socketcan_bus;
 mod virtual_bus;
 
-pub use frame_log::{CanFrameLog, LoggedFrame, MAX_LOGGED_FRAMES, flags as log_flags};
+pub use frame_log::{
+    CanFrameLog, LoggedFrame, LoggedFrameExt, MAX_LOGGED_FRAMES, flags as log_flags,
+};
 pub use socketcan_bus::SocketCanBus;
 pub use virtual_bus::{VirtualBus, set_virtual_link, virtual_link_marker};
 

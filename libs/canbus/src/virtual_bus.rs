@@ -32,7 +32,7 @@ use shared_types::FrameId;
 use transport::config::{Overflow, TopicConfig};
 use transport::{Input, IoxService, Publisher, Subscriber};
 
-use crate::frame_log::{CanFrameLog, LoggedFrame, MAX_LOGGED_FRAMES, flags};
+use crate::frame_log::{CanFrameLog, LoggedFrame, LoggedFrameExt, MAX_LOGGED_FRAMES, flags};
 use crate::{BusError, BusStats, CanBus, Event, LinkState, now_ns};
 
 /// The marker file whose existence means the virtual interface `iface` is down.

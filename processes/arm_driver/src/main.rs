@@ -10,7 +10,9 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use arm_driver::config::DriverConfig;
 use arm_driver::driver::{Driver, DriverSettings, FrameUse, JointSample};
-use canbus::{BusKind, CanBus, CanFrameLog, Event, LinkState, LoggedFrame, log_flags};
+use canbus::{
+    BusKind, CanBus, CanFrameLog, Event, LinkState, LoggedFrame, LoggedFrameExt, log_flags,
+};
 use canopen::config::NetworkConfig;
 use clap::Parser;
 use shared_types::{
