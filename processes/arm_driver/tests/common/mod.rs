@@ -104,7 +104,6 @@ static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 pub struct Rig {
     _serial: std::sync::MutexGuard<'static, ()>,
     pub bus: BusUnderTest,
-    pub tp: TestPipeline,
     driver: Option<Child>,
     sim: Option<Child>,
     control: PathBuf,
@@ -118,6 +117,9 @@ pub struct Rig {
     pub seen: Vec<Seen>,
     pub last_health: Option<(HealthState, String)>,
     pub joint_states: Vec<(Instant, JointState)>,
+    /// Last: dropped after every port of the rig, so that its cleanup finds no live node and
+    /// removes the pipeline's shared memory.
+    pub tp: TestPipeline,
 }
 
 /// Heartbeat period of the rig's drives, ms. Longer than the 50 ms of
