@@ -164,6 +164,17 @@ pub enum BusKind {
     Socketcan,
 }
 
+impl std::str::FromStr for BusKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "virtual" => Ok(BusKind::Virtual),
+            "socketcan" => Ok(BusKind::Socketcan),
+            _ => Err(format!("expected `virtual` or `socketcan`, found {s:?}")),
+        }
+    }
+}
+
 /// `[can]` of a process config: which bus, which interface.
 #[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
 #[serde(deny_unknown_fields, default)]

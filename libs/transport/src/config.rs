@@ -366,6 +366,26 @@ impl LoadedConfig {
     }
 }
 
+/// Reads and parses a typed config file; errors name the file, the key and the line.
+pub fn load_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    parse_toml(&text, path)
+}
+
+/// Where a process's own config file `file_name` (e.g. `arm_driver.toml`) is by default: next
+/// to the pipeline file named by [`ENV_PIPELINE_CONFIG`](crate::ENV_PIPELINE_CONFIG) when it
+/// exists there, else `config/<file_name>`.
+pub fn default_process_config(file_name: &str) -> PathBuf {
+    std::env::var_os(crate::ENV_PIPELINE_CONFIG)
+        .map(PathBuf::from)
+        .and_then(|p| p.parent().map(|d| d.join(file_name)))
+        .filter(|p| p.exists())
+        .unwrap_or_else(|| Path::new("config").join(file_name))
+}
+
 /// Deserializes `text` as TOML into `T`, naming `path`, the key and the line on error.
 ///
 /// Shared by every typed config file of the project (the pipeline file and each process's

@@ -49,33 +49,11 @@ struct Args {
     #[arg(long)]
     interface: Option<String>,
     /// Override of `[can] bus`: virtual or socketcan.
-    #[arg(long, value_parser = parse_bus)]
+    #[arg(long, value_parser = <BusKind as std::str::FromStr>::from_str)]
     bus: Option<BusKind>,
     /// Override of `sync_rate_hz` (250..=1000).
     #[arg(long)]
     sync_rate_hz: Option<f64>,
-}
-
-fn parse_bus(s: &str) -> Result<BusKind, String> {
-    match s {
-        "virtual" => Ok(BusKind::Virtual),
-        "socketcan" => Ok(BusKind::Socketcan),
-        _ => Err(format!("expected `virtual` or `socketcan`, found {s:?}")),
-    }
-}
-
-fn default_config() -> PathBuf {
-    std::env::var_os(transport::ENV_PIPELINE_CONFIG)
-        .map(PathBuf::from)
-        .and_then(|p| p.parent().map(|d| d.join("arm_driver.toml")))
-        .filter(|p| p.exists())
-        .unwrap_or_else(|| PathBuf::from("config/arm_driver.toml"))
-}
-
-fn load<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(transport::config::parse_toml(&text, path)?)
 }
 
 /// Batches every frame the driver sends and receives into `CanFrameLog` samples.
@@ -155,8 +133,11 @@ fn publish_state(
 fn main() -> anyhow::Result<()> {
     transport::init_logging();
     let args = Args::parse();
-    let config_path = args.config.clone().unwrap_or_else(default_config);
-    let mut config: DriverConfig = load(&config_path)?;
+    let config_path = args
+        .config
+        .clone()
+        .unwrap_or_else(|| transport::config::default_process_config("arm_driver.toml"));
+    let mut config: DriverConfig = transport::config::load_toml(&config_path)?;
     if let Some(i) = &args.interface {
         config.can.interface.clone_from(i);
     }
@@ -171,7 +152,7 @@ fn main() -> anyhow::Result<()> {
         .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
     let base = config_path.parent().unwrap_or(Path::new("."));
     let network_path = base.join(&config.network);
-    let network = load::<NetworkConfig>(&network_path)?
+    let network = transport::config::load_toml::<NetworkConfig>(&network_path)?
         .validate(MAX_JOINTS)
         .map_err(|e| anyhow::anyhow!("{}: {e}", network_path.display()))?;
     let settings = DriverSettings {

@@ -48,7 +48,7 @@ struct Args {
     #[arg(long)]
     interface: Option<String>,
     /// Override of `[can] bus`: virtual or socketcan.
-    #[arg(long, value_parser = parse_bus)]
+    #[arg(long, value_parser = <BusKind as std::str::FromStr>::from_str)]
     bus: Option<BusKind>,
     /// Unix datagram socket for runtime fault injection (overrides `control_socket`).
     #[arg(long)]
@@ -57,28 +57,6 @@ struct Args {
     /// (repeatable).
     #[arg(long = "fault", value_parser = FaultCommand::parse_scheduled)]
     faults: Vec<(u64, FaultCommand)>,
-}
-
-fn parse_bus(s: &str) -> Result<BusKind, String> {
-    match s {
-        "virtual" => Ok(BusKind::Virtual),
-        "socketcan" => Ok(BusKind::Socketcan),
-        _ => Err(format!("expected `virtual` or `socketcan`, found {s:?}")),
-    }
-}
-
-fn default_config() -> PathBuf {
-    std::env::var_os(transport::ENV_PIPELINE_CONFIG)
-        .map(PathBuf::from)
-        .and_then(|p| p.parent().map(|d| d.join("joint_sim.toml")))
-        .filter(|p| p.exists())
-        .unwrap_or_else(|| PathBuf::from("config/joint_sim.toml"))
-}
-
-fn load<T: serde::de::DeserializeOwned>(path: &Path) -> anyhow::Result<T> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-    Ok(transport::config::parse_toml(&text, path)?)
 }
 
 /// The control socket: commands in, replies out, never blocking the loop.
@@ -126,8 +104,11 @@ impl Drop for Control {
 fn main() -> anyhow::Result<()> {
     transport::init_logging();
     let args = Args::parse();
-    let config_path = args.config.clone().unwrap_or_else(default_config);
-    let mut config: SimConfig = load(&config_path)?;
+    let config_path = args
+        .config
+        .clone()
+        .unwrap_or_else(|| transport::config::default_process_config("joint_sim.toml"));
+    let mut config: SimConfig = transport::config::load_toml(&config_path)?;
     if let Some(i) = &args.interface {
         config.can.interface.clone_from(i);
     }
@@ -140,7 +121,7 @@ fn main() -> anyhow::Result<()> {
     schedule.extend(args.faults.iter().copied());
     let base = config_path.parent().unwrap_or(Path::new("."));
     let network_path = base.join(&config.network);
-    let network = load::<NetworkConfig>(&network_path)?
+    let network = transport::config::load_toml::<NetworkConfig>(&network_path)?
         .validate(shared_types::MAX_JOINTS)
         .map_err(|e| anyhow::anyhow!("{}: {e}", network_path.display()))?;
 
