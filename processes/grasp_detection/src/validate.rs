@@ -29,6 +29,9 @@ pub struct ValidationParams {
     pub palm_links: Vec<String>,
     /// Map points farther than this from the robot base are ignored, m.
     pub map_radius: f64,
+    /// The map is downsampled to voxels of this edge for the collision checks, m (the
+    /// clearances absorb the half-diagonal).
+    pub map_voxel: f64,
     /// Candidates tried at most (best `Q_GPD` first).
     pub max_tried: usize,
     /// Stop once this many valid grasps are found.
@@ -41,6 +44,9 @@ pub struct ValidationParams {
     pub finger_joints: Vec<String>,
     /// Finger opening margin on each side, m.
     pub finger_margin: f64,
+    /// IK restarts per pose (an unreachable candidate should not eat the budget; the seed is
+    /// the current configuration, from which reachable grasps converge at once).
+    pub ik_max_restarts: usize,
 }
 
 impl Default for ValidationParams {
@@ -51,12 +57,14 @@ impl Default for ValidationParams {
             palm_clearance: 0.001,
             palm_links: vec!["gripper_base_link".into()],
             map_radius: 1.5,
+            map_voxel: 0.01,
             max_tried: 200,
             max_valid: 32,
             budget_ms: 150,
             finger_links: vec!["finger_left_link".into(), "finger_right_link".into()],
             finger_joints: vec!["finger_left_joint".into(), "finger_right_joint".into()],
             finger_margin: 0.01,
+            ik_max_restarts: 10,
         }
     }
 }
@@ -181,6 +189,10 @@ impl<'r> GraspValidator<'r> {
                 .set_disabled_pairs_from_srdf(robot, s)
                 .map_err(|e| err(&e))?;
         }
+        let ik = IkOptions {
+            max_restarts: params.ik_max_restarts,
+            ..ik
+        };
         let solver = IkSolver::new(robot, tip, Some(&tip_from_tcp), ik).map_err(|e| err(&e))?;
         let names = robot.joint_names();
         let finger_q = params
@@ -277,11 +289,12 @@ impl<'r> GraspValidator<'r> {
     ) -> (Vec<ValidGrasp>, Rejections) {
         let started = Instant::now();
         let budget = Duration::from_millis(self.params.budget_ms);
-        let map: Vec<Point3<f64>> = map
+        let near: Vec<Point3<f64>> = map
             .iter()
             .copied()
             .filter(|p| p.coords.norm() <= self.params.map_radius)
             .collect();
+        let map = crate::cloud::voxelize(&near, self.params.map_voxel);
         let mut rej = Rejections::default();
         let mut valid = Vec::new();
         for (i, c) in candidates.iter().enumerate() {
