@@ -1,0 +1,523 @@
+//! The incrementally segmented scene model (after Tateno et al. 2016): matching the segments
+//! of a label frame to map labels, label propagation, merges, and the per-voxel
+//! confidence rule. Plain data in, plain data out; [`crate::tsdf`] feeds it.
+//!
+//! Per label frame, the integration pass records every voxel of the touched blocks that lies
+//! within the *label band* (`|measured sdf| <= band_voxels * voxel_size`, or its fused
+//! `|tsdf|` below that after the update) and projects onto a labelled pixel, with the frame
+//! segment `s` it sees; a recorded voxel that already carries a label `m` counts once towards
+//! the overlap `c(s, m)`. Then:
+//!
+//! 1. **Matching.** For each frame segment `s`, let `L_s = Σ_m c(s, m)` (its voxels that
+//!    already carried a label) and `m*` the label with the largest `c(s, m*)` (ties: the
+//!    smaller label). `s` takes `m*` when `c(s, m*) >= match_min_voxels` and
+//!    `c(s, m*) >= match_min_overlap * L_s`. Several frame segments may take the same label
+//!    (an object split by an occluder stays one object).
+//! 2. **Propagation.** A segment that matches nothing gets a new label (labels are never
+//!    reused) when it has at least `new_segment_min_voxels` band voxels; smaller ones leave
+//!    their voxels unchanged.
+//! 3. **Merges.** Let `V_m = Σ_s c(s, m)`. Segment `s` *covers* label `m` when
+//!    `c(s, m) >= merge_min_voxels` and `c(s, m) >= merge_min_coverage * V_m`. Each frame in
+//!    which one segment covers both `m1` and `m2` adds 1 to their evidence; each frame in which
+//!    both are covered by different segments subtracts 1 (not below 0). When the evidence
+//!    reaches `merge_min_views`, the larger label is merged into the smaller (every voxel
+//!    relabelled). Evidence is kept in memory only (a restart delays a merge, no more).
+//! 4. **Confidence rule** ([`vote`], once per voxel and frame): with frame label `l` and voxel
+//!    label/confidence `(m, c)`: if `m == 0` (or `c <= 0`): `(l, 1)`; if `m == l`:
+//!    `(m, min(c + 1, max_confidence))`; otherwise `c - 1`, and when that reaches 0 the voxel
+//!    takes `(l, 1)`.
+//! 5. **Protection against merged segments.** When a frame segment `s` covers a label `m`
+//!    (as in step 3) but was matched to another label, the frame has put two map objects into
+//!    one segment (under-segmentation, or one object the map still has as two): `s` casts no
+//!    votes on the voxels of `m`. Whether the two are one object is left to the merge evidence
+//!    of step 3, which a single view cannot decide.
+
+use std::collections::BTreeMap;
+
+use serde::Deserialize;
+use shared_types::Voxel;
+
+/// Parameters of the label update (`[labels]` of `config/fusion.toml`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LabelParams {
+    /// Voxels within this many voxel sizes of the measured surface take part.
+    pub band_voxels: f32,
+    /// Cap of the per-voxel confidence.
+    pub max_confidence: f32,
+    /// Share of a frame segment's previously labelled voxels its best label must hold.
+    pub match_min_overlap: f32,
+    /// Smallest overlap (voxels) that counts as a match.
+    pub match_min_voxels: u32,
+    /// Smallest unmatched segment (band voxels) that gets a new label.
+    pub new_segment_min_voxels: u32,
+    /// Share of a label's voxels in the frame one segment must hold to cover it.
+    pub merge_min_coverage: f32,
+    /// Smallest overlap (voxels) that can cover a label.
+    pub merge_min_voxels: u32,
+    /// Net frames of coinciding labels before they are merged (0: never merge).
+    pub merge_min_views: u32,
+    /// Each map label goes to at most one frame segment per frame (the one overlapping it
+    /// most); a segment whose best label went to another takes its next match or a new
+    /// label, which splits a label the frame sees as two objects.
+    pub one_to_one: bool,
+}
+
+impl Default for LabelParams {
+    fn default() -> Self {
+        Self {
+            band_voxels: 1.0,
+            max_confidence: 20.0,
+            match_min_overlap: 0.3,
+            match_min_voxels: 8,
+            new_segment_min_voxels: 20,
+            merge_min_coverage: 0.6,
+            merge_min_voxels: 30,
+            merge_min_views: 3,
+            one_to_one: false,
+        }
+    }
+}
+
+impl LabelParams {
+    /// Checks the ranges; returns the offending key and why.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let bad = |k: &str, m: String| Err((k.to_string(), m));
+        if !(self.band_voxels.is_finite() && self.band_voxels > 0.0) {
+            return bad(
+                "band_voxels",
+                format!("expected > 0, found {}", self.band_voxels),
+            );
+        }
+        if !(self.max_confidence.is_finite() && self.max_confidence >= 1.0) {
+            return bad(
+                "max_confidence",
+                format!("expected >= 1, found {}", self.max_confidence),
+            );
+        }
+        for (k, v) in [
+            ("match_min_overlap", self.match_min_overlap),
+            ("merge_min_coverage", self.merge_min_coverage),
+        ] {
+            if !(v.is_finite() && v > 0.0 && v <= 1.0) {
+                return bad(k, format!("expected a share in (0, 1], found {v}"));
+            }
+        }
+        if self.merge_min_coverage <= 0.5 {
+            return bad(
+                "merge_min_coverage",
+                format!(
+                    "expected above 0.5 (a label is covered by at most one segment), found {}",
+                    self.merge_min_coverage
+                ),
+            );
+        }
+        Ok(())
+    }
+}
+
+/// Applies the confidence rule (module docs, step 4) for frame label `label` (never 0).
+/// Returns whether the voxel changed.
+#[inline]
+pub fn vote(voxel: &mut Voxel, label: u32, max_confidence: f32) -> bool {
+    debug_assert_ne!(label, 0);
+    if voxel.label == 0 || voxel.confidence <= 0.0 {
+        voxel.label = label;
+        voxel.confidence = 1.0;
+        return true;
+    }
+    if voxel.label == label {
+        let c = (voxel.confidence + 1.0).min(max_confidence);
+        let changed = c != voxel.confidence;
+        voxel.confidence = c;
+        return changed;
+    }
+    voxel.confidence -= 1.0;
+    if voxel.confidence <= 0.0 {
+        voxel.label = label;
+        voxel.confidence = 1.0;
+    }
+    true
+}
+
+/// One overlap count `c(s, m)`: band voxels of frame segment `frame` that carried map
+/// label `map`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub struct Overlap {
+    /// Frame segment.
+    pub frame: u16,
+    /// Map label (never 0).
+    pub map: u32,
+    /// Voxels.
+    pub count: u32,
+}
+
+/// The result of matching one frame.
+#[derive(Debug, Clone, Default)]
+pub struct Matching {
+    /// Map label per frame segment that occurs, sorted by frame segment: `(s, label)`;
+    /// label 0 = the segment leaves voxels unchanged.
+    pub assignment: Vec<(u16, u32)>,
+    /// Labels created for this frame.
+    pub new_labels: u32,
+    /// Merges decided for this frame, `(from, into)`, `into < from`, in order.
+    pub merges: Vec<(u32, u32)>,
+    /// Map labels covered by a frame segment other than their own match, `(label, s)`,
+    /// sorted by label: their voxels are not voted down by `s` (step 5).
+    pub protected: Vec<(u32, u16)>,
+}
+
+impl Matching {
+    /// Whether frame segment `s` must leave voxels of map label `m` alone (it covers `m`,
+    /// but was matched to another label: the frame may have merged two objects).
+    pub fn is_protected(&self, m: u32, s: u16) -> bool {
+        self.protected
+            .binary_search_by_key(&m, |&(l, _)| l)
+            .is_ok_and(|i| self.protected[i].1 == s)
+    }
+
+    /// The label of frame segment `s` (0 when it leaves voxels unchanged or did not occur).
+    pub fn label_of(&self, s: u16) -> u32 {
+        self.assignment
+            .binary_search_by_key(&s, |&(f, _)| f)
+            .map(|i| self.assignment[i].1)
+            .unwrap_or(0)
+    }
+}
+
+/// Matches frames to the map and keeps the merge evidence between frames.
+#[derive(Debug, Clone, Default)]
+pub struct Labeller {
+    /// Evidence that two labels are one object, keyed `(smaller, larger)`.
+    evidence: BTreeMap<(u32, u32), u32>,
+    scratch_v: BTreeMap<u32, u32>,
+    scratch_owner: BTreeMap<u32, u16>,
+    scratch_claim: BTreeMap<u32, (u16, u32)>,
+}
+
+impl Labeller {
+    /// A labeller without evidence.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Forgets all merge evidence (map reset).
+    pub fn clear(&mut self) {
+        self.evidence.clear();
+    }
+
+    /// The evidence of the pair `(a, b)`.
+    pub fn evidence(&self, a: u32, b: u32) -> u32 {
+        self.evidence
+            .get(&(a.min(b), a.max(b)))
+            .copied()
+            .unwrap_or(0)
+    }
+
+    /// Matches one frame (module docs, steps 1–3).
+    ///
+    /// `overlaps` are the counts `c(s, m)` (any order, unique `(s, m)`; it is sorted in
+    /// place); `segment_voxels` the band voxels per frame segment `(s, n_s)`, sorted by `s`;
+    /// `next_label` the label counter (advanced for new labels). At most `max_merges` merges
+    /// are decided; further ones wait for a later frame.
+    pub fn match_frame(
+        &mut self,
+        params: &LabelParams,
+        overlaps: &mut [Overlap],
+        segment_voxels: &[(u16, u32)],
+        next_label: &mut u32,
+        max_merges: usize,
+        out: &mut Matching,
+    ) {
+        out.assignment.clear();
+        out.merges.clear();
+        out.protected.clear();
+        out.new_labels = 0;
+        overlaps.sort_unstable_by(|a, b| {
+            a.frame
+                .cmp(&b.frame)
+                .then(b.count.cmp(&a.count))
+                .then(a.map.cmp(&b.map))
+        });
+        // V_m.
+        self.scratch_v.clear();
+        for o in overlaps.iter() {
+            *self.scratch_v.entry(o.map).or_insert(0) += o.count;
+        }
+        self.scratch_owner.clear();
+        // With one-to-one matching: the segment that overlaps each label most claims it.
+        self.scratch_claim.clear();
+        if params.one_to_one {
+            for o in overlaps.iter() {
+                let e = self
+                    .scratch_claim
+                    .entry(o.map)
+                    .or_insert((o.frame, o.count));
+                if o.count > e.1 {
+                    *e = (o.frame, o.count);
+                }
+            }
+        }
+        let mut i = 0;
+        for &(s, n_s) in segment_voxels {
+            while i < overlaps.len() && overlaps[i].frame < s {
+                i += 1;
+            }
+            let start = i;
+            while i < overlaps.len() && overlaps[i].frame == s {
+                i += 1;
+            }
+            let mine = &overlaps[start..i];
+            let labelled: u32 = mine.iter().map(|o| o.count).sum();
+            let claim = &self.scratch_claim;
+            let best = mine
+                .iter()
+                .find(|o| !params.one_to_one || claim.get(&o.map).is_some_and(|&(f, _)| f == s));
+            let label = match best {
+                Some(best)
+                    if best.count >= params.match_min_voxels
+                        && best.count as f32 >= params.match_min_overlap * labelled as f32 =>
+                {
+                    best.map
+                }
+                _ if n_s >= params.new_segment_min_voxels && *next_label < u32::MAX => {
+                    *next_label += 1;
+                    out.new_labels += 1;
+                    *next_label - 1
+                }
+                _ => 0,
+            };
+            out.assignment.push((s, label));
+            // Covered labels of this segment.
+            let mut covered: [u32; 16] = [0; 16];
+            let mut nc = 0;
+            for o in mine {
+                let v = self.scratch_v.get(&o.map).copied().unwrap_or(0);
+                if o.count >= params.merge_min_voxels
+                    && o.count as f32 >= params.merge_min_coverage * v as f32
+                {
+                    self.scratch_owner.insert(o.map, s);
+                    if nc < covered.len() {
+                        covered[nc] = o.map;
+                        nc += 1;
+                    }
+                }
+            }
+            if params.merge_min_views > 0 {
+                for a in 0..nc {
+                    for b in a + 1..nc {
+                        let key = (covered[a].min(covered[b]), covered[a].max(covered[b]));
+                        *self.evidence.entry(key).or_insert(0) += 1;
+                    }
+                }
+            }
+        }
+        // Evidence against: both covered, by different segments.
+        let owner = &self.scratch_owner;
+        self.evidence.retain(|&(a, b), e| {
+            if let (Some(sa), Some(sb)) = (owner.get(&a), owner.get(&b))
+                && sa != sb
+            {
+                *e = e.saturating_sub(1);
+            }
+            *e > 0
+        });
+        // Covered labels that are not their segment's match keep their voxels (step 5).
+        for (&m, &s) in &self.scratch_owner {
+            if out.label_of(s) != m {
+                out.protected.push((m, s));
+            }
+        }
+        if params.merge_min_views == 0 {
+            return;
+        }
+        // Merges, smallest pairs first; a label merged away in this frame is not used again.
+        let ready: Vec<(u32, u32)> = self
+            .evidence
+            .iter()
+            .filter(|(_, e)| **e >= params.merge_min_views)
+            .map(|(k, _)| *k)
+            .collect();
+        for (a, b) in ready {
+            if out.merges.len() >= max_merges {
+                break;
+            }
+            let resolve = |mut l: u32, merges: &[(u32, u32)]| {
+                while let Some(&(_, into)) = merges.iter().find(|(from, _)| *from == l) {
+                    l = into;
+                }
+                l
+            };
+            let (ra, rb) = (resolve(a, &out.merges), resolve(b, &out.merges));
+            self.evidence.remove(&(a, b));
+            if ra == rb {
+                continue;
+            }
+            let (into, from) = (ra.min(rb), ra.max(rb));
+            out.merges.push((from, into));
+        }
+        if out.merges.is_empty() {
+            return;
+        }
+        // Re-key evidence of merged labels and resolve assignments.
+        let merges = out.merges.clone();
+        let resolve = |mut l: u32| {
+            while let Some(&(_, into)) = merges.iter().find(|(from, _)| *from == l) {
+                l = into;
+            }
+            l
+        };
+        let old = std::mem::take(&mut self.evidence);
+        for ((a, b), e) in old {
+            let (ra, rb) = (resolve(a), resolve(b));
+            if ra != rb {
+                let key = (ra.min(rb), ra.max(rb));
+                let entry = self.evidence.entry(key).or_insert(0);
+                *entry = (*entry).max(e);
+            }
+        }
+        for (_, l) in &mut out.assignment {
+            *l = resolve(*l);
+        }
+        // A merged label is no longer protected from its (now same) segment.
+        out.protected.retain(|&(m, s)| {
+            resolve(m)
+                != out.assignment[out
+                    .assignment
+                    .binary_search_by_key(&s, |&(f, _)| f)
+                    .expect("segment")]
+                .1
+        });
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn voxel(label: u32, confidence: f32) -> Voxel {
+        Voxel {
+            tsdf_m: 0.0,
+            weight: 1.0,
+            label,
+            confidence,
+        }
+    }
+
+    /// `check(start, frame labels, expected (label, confidence))`.
+    fn check(start: (u32, f32), votes: &[u32], expected: (u32, f32)) {
+        let mut v = voxel(start.0, start.1);
+        for &l in votes {
+            vote(&mut v, l, 3.0);
+        }
+        assert_eq!(
+            (v.label, v.confidence),
+            expected,
+            "start {start:?} votes {votes:?}"
+        );
+    }
+
+    #[test]
+    fn confidence_rule() {
+        check((0, 0.0), &[5], (5, 1.0));
+        check((5, 1.0), &[5, 5], (5, 3.0));
+        check((5, 3.0), &[5], (5, 3.0)); // capped
+        check((5, 2.0), &[7], (5, 1.0));
+        check((5, 2.0), &[7, 7], (7, 1.0)); // reaches 0: takes the new label
+        check((5, 1.0), &[7, 5], (5, 1.0));
+    }
+
+    fn params() -> LabelParams {
+        LabelParams {
+            match_min_voxels: 5,
+            new_segment_min_voxels: 10,
+            merge_min_voxels: 10,
+            merge_min_views: 2,
+            ..LabelParams::default()
+        }
+    }
+
+    fn ov(frame: u16, map: u32, count: u32) -> Overlap {
+        Overlap { frame, map, count }
+    }
+
+    #[test]
+    fn matching_and_new_labels() {
+        let mut l = Labeller::new();
+        let mut next = 4;
+        let mut m = Matching::default();
+        // Segment 1 mostly label 2, segment 2 unlabelled and big, segment 3 tiny and new.
+        let mut o = vec![ov(1, 2, 40), ov(1, 3, 10), ov(2, 3, 2)];
+        l.match_frame(
+            &params(),
+            &mut o,
+            &[(1, 60), (2, 50), (3, 4)],
+            &mut next,
+            8,
+            &mut m,
+        );
+        assert_eq!(m.label_of(1), 2);
+        assert_eq!(m.label_of(2), 4, "weak overlap: a new label");
+        assert_eq!(m.label_of(3), 0, "too small for a new label");
+        assert_eq!(m.new_labels, 1);
+        assert_eq!(next, 5);
+        assert!(m.merges.is_empty());
+    }
+
+    #[test]
+    fn labels_that_keep_coinciding_are_merged() {
+        let mut l = Labeller::new();
+        let mut next = 10;
+        let mut m = Matching::default();
+        let frame = |l: &mut Labeller, next: &mut u32, m: &mut Matching| {
+            let mut o = vec![ov(1, 3, 50), ov(1, 7, 40), ov(2, 5, 30)];
+            l.match_frame(&params(), &mut o, &[(1, 90), (2, 30)], next, 8, m);
+        };
+        frame(&mut l, &mut next, &mut m);
+        assert!(m.merges.is_empty());
+        assert_eq!(l.evidence(3, 7), 1);
+        // Segment 1 matched label 3 but covers 7 too: it must not vote 7's voxels down.
+        assert!(m.is_protected(7, 1));
+        assert!(!m.is_protected(7, 2) && !m.is_protected(3, 1));
+        // A frame that sees 3 and 7 in different segments takes the evidence back.
+        let mut o = vec![ov(1, 3, 50), ov(2, 7, 40)];
+        l.match_frame(&params(), &mut o, &[(1, 50), (2, 40)], &mut next, 8, &mut m);
+        assert_eq!(l.evidence(3, 7), 0);
+        frame(&mut l, &mut next, &mut m);
+        frame(&mut l, &mut next, &mut m);
+        assert_eq!(m.merges, vec![(7, 3)]);
+        assert_eq!(m.label_of(1), 3);
+        assert_eq!(m.label_of(2), 5);
+        assert_eq!(l.evidence(3, 7), 0);
+    }
+
+    #[test]
+    fn one_to_one_splits_a_label_claimed_twice() {
+        let mut l = Labeller::new();
+        let mut next = 10;
+        let mut m = Matching::default();
+        let p = LabelParams {
+            one_to_one: true,
+            ..params()
+        };
+        // Both segments overlap label 4 only; segment 2 overlaps it more and keeps it.
+        let mut o = vec![ov(1, 4, 20), ov(2, 4, 60)];
+        l.match_frame(&p, &mut o, &[(1, 30), (2, 70)], &mut next, 8, &mut m);
+        assert_eq!(m.label_of(2), 4);
+        assert_eq!(m.label_of(1), 10, "split off with a new label");
+        // Without one-to-one both keep it.
+        let mut o = vec![ov(1, 4, 20), ov(2, 4, 60)];
+        l.match_frame(&params(), &mut o, &[(1, 30), (2, 70)], &mut next, 8, &mut m);
+        assert_eq!((m.label_of(1), m.label_of(2)), (4, 4));
+    }
+
+    #[test]
+    fn params_are_checked() {
+        assert!(LabelParams::default().validate().is_ok());
+        let bad = LabelParams {
+            merge_min_coverage: 0.4,
+            ..LabelParams::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "merge_min_coverage");
+    }
+}
