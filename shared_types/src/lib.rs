@@ -27,6 +27,7 @@ mod joint_state;
 mod joint_trajectory;
 mod label_frame;
 pub mod layout;
+pub mod map_service;
 mod operator_command;
 mod probe;
 mod process_health;

@@ -138,6 +138,28 @@ fn can_frames() {
 }
 
 #[test]
+fn map_service_payloads() {
+    use shared_types::map_service::*;
+    check!(PointsRequest, 16, 4, "rescue_grasp/PointsRequest/v1", [
+        segment_id => 0, flags => 4, scene_radius_m => 8, reserved => 12,
+    ]);
+    check!(MeshRequest, 16, 4, "rescue_grasp/MeshRequest/v1", [
+        segment_id => 0, flags => 4, reserved => 8,
+    ]);
+    check!(SurfacePoint, 32, 4, "rescue_grasp/SurfacePoint/v1", [
+        position_m => 0, normal => 12, label => 24, confidence => 28,
+    ]);
+    check!(MeshTriangle, 80, 4, "rescue_grasp/MeshTriangle/v1", [
+        positions_m => 0, normals => 36, label => 72, reserved => 76,
+    ]);
+    check!(MapResponseHeader, 64, 8, "rescue_grasp/MapResponseHeader/v1", [
+        status => 0, segment_id => 4, item_count => 8, extra_count => 12,
+        frames_integrated => 16, label_frames => 24, map_generation => 32, map_checksum => 40,
+        block_count => 48, segment_count => 52, voxel_size_m => 56, truncation_m => 60,
+    ]);
+}
+
+#[test]
 fn enums_reject_unknown_values() {
     let mut cmd = OperatorCommand {
         kind: 2,

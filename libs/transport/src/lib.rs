@@ -34,6 +34,7 @@ pub mod config;
 mod error;
 mod ports;
 mod runtime;
+pub mod service;
 pub mod testing;
 
 pub use config::{ConfigError, LoadedConfig, PipelineConfig, ProcessSpec, TopicConfig};

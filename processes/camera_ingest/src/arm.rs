@@ -42,7 +42,8 @@ pub struct ArmCamera {
     world_from_base: Isometry3<f64>,
     q: Vec<f64>,
     /// For each robot joint, its index in the last `JointState`'s names (cached per name set).
-    name_map: Option<(Vec<String>, Vec<usize>)>,
+    /// (`None`: a mimic joint the state leaves out, set from its leader).
+    name_map: Option<(Vec<String>, Vec<Option<usize>>)>,
 }
 
 impl ArmCamera {
@@ -114,8 +115,9 @@ impl ArmCamera {
         &self.q
     }
 
-    /// Takes the positions of `js`: by name when it names every robot joint, otherwise in
-    /// order when it has at least as many joints as the robot (the gripper comes last).
+    /// Takes the positions of `js`: by name when it names every robot joint that is not a
+    /// mimic joint (mimic joints, such as a gripper's second finger, then follow their leader),
+    /// otherwise in order when it has at least as many joints as the robot.
     pub fn set_joint_state(&mut self, js: &JointState) -> Result<(), ArmError> {
         let n = (js.joint_count as usize).min(shared_types::MAX_JOINTS);
         let names: Vec<String> = js.names[..n]
@@ -125,13 +127,24 @@ impl ArmCamera {
         let cached = matches!(&self.name_map, Some((k, _)) if *k == names);
         if !cached {
             let robot_names = self.robot.joint_names();
-            let map: Option<Vec<usize>> = robot_names
+            let mimics: Vec<usize> = self
+                .robot
+                .mimic_joints()
                 .iter()
-                .map(|r| names.iter().position(|m| m == r))
+                .map(|(qi, _, _)| *qi)
                 .collect();
-            let map = match map {
+            let by_name: Option<Vec<Option<usize>>> = robot_names
+                .iter()
+                .enumerate()
+                .map(|(qi, r)| match names.iter().position(|m| m == r) {
+                    Some(k) => Some(Some(k)),
+                    None if mimics.contains(&qi) => Some(None),
+                    None => None,
+                })
+                .collect();
+            let map = match by_name {
                 Some(m) => m,
-                None if n >= robot_names.len() => (0..robot_names.len()).collect(),
+                None if n >= robot_names.len() => (0..robot_names.len()).map(Some).collect(),
                 None => {
                     return Err(ArmError::JointCount {
                         what: "joint state",
@@ -144,8 +157,15 @@ impl ArmCamera {
             self.name_map = Some((names, map));
         }
         let (_, map) = self.name_map.as_ref().expect("set above");
-        for (q, &k) in self.q.iter_mut().zip(map) {
-            *q = js.position[k];
+        for (q, k) in self.q.iter_mut().zip(map) {
+            if let Some(k) = k {
+                *q = js.position[*k];
+            }
+        }
+        for (qi, mimic, leader) in self.robot.mimic_joints() {
+            if map[qi].is_none() {
+                self.q[qi] = mimic.multiplier * self.q[leader] + mimic.offset;
+            }
         }
         Ok(())
     }

@@ -14,7 +14,7 @@
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3};
 use serde::Deserialize;
 
 use crate::toml_input::{self, TomlIssue};
@@ -77,36 +77,7 @@ impl Surface {
     }
 }
 
-/// A pose as written in a scene or config file: position in metres, then roll, pitch, yaw in
-/// degrees (`R = Rz(yaw) · Ry(pitch) · Rx(roll)`).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct PoseSpec {
-    /// Translation, metres.
-    pub position_m: [f64; 3],
-    /// Roll, pitch, yaw, degrees.
-    pub rpy_deg: [f64; 3],
-}
-
-impl PoseSpec {
-    /// The transform `parent_from_child` this pose describes.
-    pub fn isometry(&self) -> Isometry3<f64> {
-        let [r, p, y] = self.rpy_deg.map(f64::to_radians);
-        Isometry3::from_parts(
-            Translation3::from(Vector3::from(self.position_m)),
-            UnitQuaternion::from_euler_angles(r, p, y),
-        )
-    }
-
-    /// The pose spec of an isometry (inverse of [`PoseSpec::isometry`] up to angle wrapping).
-    pub fn from_isometry(iso: &Isometry3<f64>) -> Self {
-        let (r, p, y) = iso.rotation.euler_angles();
-        Self {
-            position_m: iso.translation.vector.into(),
-            rpy_deg: [r, p, y].map(f64::to_degrees),
-        }
-    }
-}
+pub use robot_model::config::PoseSpec;
 
 /// Shape names of `objects[].shape`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]

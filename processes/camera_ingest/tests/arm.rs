@@ -95,6 +95,26 @@ fn joint_states_map_by_name_or_in_order() {
     plain.position[0] = 0.7;
     a.set_joint_state(&plain).unwrap();
     assert_eq!(a.joint_positions()[0], 0.7);
+    // The drives' state leaves out the mimic finger: it follows its leader.
+    let (mimic, rule, leader) = {
+        let m = a.robot().mimic_joints();
+        let (qi, rule, leader) = m
+            .first()
+            .expect("the rescue arm's second finger is a mimic");
+        (*qi, (*rule).clone(), *leader)
+    };
+    let mut drives = JointState {
+        joint_count: (names.len() - 1) as u32,
+        ..bytemuck::Zeroable::zeroed()
+    };
+    for (slot, k) in (0..names.len()).filter(|&k| k != mimic).enumerate() {
+        drives.names[slot] = Name::new(&names[k]).unwrap();
+        drives.position[slot] = q[k] + 0.01;
+    }
+    a.set_joint_state(&drives).unwrap();
+    let got = a.joint_positions();
+    assert!((got[leader] - (q[leader] + 0.01)).abs() < 1e-12);
+    assert!((got[mimic] - (rule.multiplier * got[leader] + rule.offset)).abs() < 1e-12);
     // Too few joints: an error that lists the robot's joints; the pose is kept.
     let before = a.world_from_camera().unwrap();
     let short = JointState {

@@ -16,8 +16,8 @@
 //!   per transaction);
 //! - [`frames`]: 7-Scenes / tsdf-fusion depth folders; [`eval`]: the simulated evaluation;
 //! - [`config`]: the typed `config/fusion.toml`;
-//! - [`protocol`] and [`service`]: the request-response payloads and their iceoryx2 ports
-//!   (the only modules that know iceoryx2).
+//! - [`service`]: the server ports of the map services (payloads in
+//!   `shared_types::map_service`; the only module that knows iceoryx2).
 //!
 //! ```
 //! use fusion::math::{Pinhole, Rigid};
@@ -56,7 +56,6 @@ pub mod math;
 pub mod mesh;
 pub mod ply;
 pub mod pool;
-pub mod protocol;
 pub mod service;
 pub mod surface;
 pub mod tsdf;

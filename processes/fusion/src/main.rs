@@ -16,11 +16,11 @@ use fusion::engine::{DepthInput, Engine, LabelInput, Outcome};
 use fusion::math::{Aabb, Pinhole, Rigid, Sphere};
 use fusion::mesh::{Mesh, MeshRegion, MeshScratch, extract};
 use fusion::pool::{Pool, PoolError};
-use fusion::protocol::{
-    self, MapResponseHeader, MeshRequest, MeshTriangle, PointsRequest, SurfacePoint,
-};
 use fusion::surface::{Point, PointQuery, query_points};
 use fusion::tsdf::{DepthView, LabelView, MapParams, SegmentScratch, TsdfMap};
+use shared_types::map_service::{
+    self as protocol, MapResponseHeader, MeshRequest, MeshTriangle, PointsRequest, SurfacePoint,
+};
 use shared_types::{
     DepthFrame, FrameId, HealthState, LabelFrame, MAX_BLOCKS_PER_BATCH, MAX_DEPTH_PIXELS,
     OperatorCommand, OperatorCommandKind, SegmentInfo, SegmentTable, VoxelBlockBatch,

@@ -25,7 +25,7 @@ use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand::seq::index::sample;
 
-use crate::cloud::{Grid, estimate_normals, local_frame, voxelize};
+use crate::cloud::{Grid, NormalOrientation, local_frame, oriented_normals, voxelize};
 use crate::hand::{DetectParams, HandGeometry};
 use crate::quality::GraspScorer;
 
@@ -171,6 +171,26 @@ pub fn detect(
     params: &DetectParams,
     scorer: &dyn GraspScorer,
 ) -> Result<(Vec<Candidate>, DetectStats), DetectError> {
+    detect_oriented(
+        segment,
+        scene,
+        &NormalOrientation::Viewpoint(*viewpoint),
+        hand,
+        params,
+        scorer,
+    )
+}
+
+/// [`detect`] with the normals oriented as `orientation` says (e.g. like a fused map's
+/// outward normals, for an object seen from several sides).
+pub fn detect_oriented(
+    segment: &[Point3<f64>],
+    scene: &[Point3<f64>],
+    orientation: &NormalOrientation<'_>,
+    hand: &HandGeometry,
+    params: &DetectParams,
+    scorer: &dyn GraspScorer,
+) -> Result<(Vec<Candidate>, DetectStats), DetectError> {
     hand.validate().map_err(DetectError::Params)?;
     params.validate().map_err(DetectError::Params)?;
     let mut stats = DetectStats::default();
@@ -184,7 +204,7 @@ pub fn detect(
     stats.segment_points = seg.len();
     stats.scene_points = coll.len();
     let nn_grid = Grid::new(&seg, params.nn_radius);
-    let normals = estimate_normals(&seg, &nn_grid, params.nn_radius, viewpoint);
+    let normals = oriented_normals(&seg, &nn_grid, params.nn_radius, orientation);
     // A collision point is the segment's own when a segment point is within one voxel.
     let foreign: Vec<bool> = coll
         .iter()

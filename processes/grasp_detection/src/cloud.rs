@@ -157,6 +157,61 @@ pub fn estimate_normals(
         .collect()
 }
 
+/// How estimated normals are oriented (a PCA normal has no sign).
+#[derive(Debug, Clone, Copy)]
+pub enum NormalOrientation<'a> {
+    /// Toward the sensor's viewpoint (a single view, or a cloud file with a `VIEWPOINT`).
+    Viewpoint(Point3<f64>),
+    /// Like the nearest reference normal within the normal radius (a fused map, whose surface
+    /// normals are the TSDF gradient and point out of the object on every side); a point with
+    /// no reference normal near it falls back to `fallback_viewpoint`.
+    Reference {
+        /// Reference positions.
+        points: &'a [Point3<f64>],
+        /// Unit outward normals of `points`.
+        normals: &'a [Vector3<f64>],
+        /// The viewpoint used where no reference is near.
+        fallback_viewpoint: Point3<f64>,
+    },
+}
+
+/// Normals of `points` (PCA over `radius`, see [`estimate_normals`]) oriented as `orientation`
+/// says.
+pub fn oriented_normals(
+    points: &[Point3<f64>],
+    grid: &Grid,
+    radius: f64,
+    orientation: &NormalOrientation<'_>,
+) -> Vec<Vector3<f64>> {
+    match orientation {
+        NormalOrientation::Viewpoint(v) => estimate_normals(points, grid, radius, v),
+        NormalOrientation::Reference {
+            points: refs,
+            normals: ref_normals,
+            fallback_viewpoint,
+        } => {
+            let mut normals = estimate_normals(points, grid, radius, fallback_viewpoint);
+            let ref_grid = Grid::new(refs, radius);
+            let mut nb = Vec::new();
+            for (p, n) in points.iter().zip(normals.iter_mut()) {
+                nb.clear();
+                ref_grid.within(refs, p, radius, &mut nb);
+                let nearest = nb.iter().copied().min_by(|&a, &b| {
+                    (refs[a as usize] - p)
+                        .norm_squared()
+                        .total_cmp(&(refs[b as usize] - p).norm_squared())
+                });
+                if let Some(k) = nearest
+                    && n.dot(&ref_normals[k as usize]) < 0.0
+                {
+                    *n = -*n;
+                }
+            }
+            normals
+        }
+    }
+}
+
 /// GPD's local reference frame at a sample: the normal (dominant direction of the
 /// neighbourhood's normals, oriented like the sample's own normal) and the curvature axis
 /// (the direction in which the normals vary least, e.g. a cylinder's axis).
@@ -227,6 +282,40 @@ mod tests {
         let v = voxelize(&pts, 0.01);
         assert_eq!(v.len(), 2);
         assert!((v[0].x - 0.0015).abs() < 1e-12);
+    }
+
+    #[test]
+    fn reference_normals_orient_both_sides_of_a_slab() {
+        // Two parallel planes 2 cm apart (a thin box seen from both sides): one viewpoint
+        // would orient both the same way; the reference normals point out of each side.
+        let mut pts = Vec::new();
+        let mut refs = Vec::new();
+        for i in 0..15 {
+            for j in 0..15 {
+                let (x, y) = (i as f64 * 0.003, j as f64 * 0.003);
+                pts.push(Point3::new(x, y, 0.0));
+                pts.push(Point3::new(x, y, 0.02));
+                refs.push(Vector3::new(0.0, 0.0, -1.0));
+                refs.push(Vector3::new(0.0, 0.0, 1.0));
+            }
+        }
+        let grid = Grid::new(&pts, 0.01);
+        let view = Point3::new(0.02, 0.02, 1.0);
+        let from_view = oriented_normals(&pts, &grid, 0.01, &NormalOrientation::Viewpoint(view));
+        assert!(from_view.iter().all(|n| n.z > 0.9));
+        let oriented = oriented_normals(
+            &pts,
+            &grid,
+            0.01,
+            &NormalOrientation::Reference {
+                points: &pts,
+                normals: &refs,
+                fallback_viewpoint: view,
+            },
+        );
+        for (n, r) in oriented.iter().zip(&refs) {
+            assert!(n.dot(r) > 0.9, "{n} vs {r}");
+        }
     }
 
     #[test]

@@ -1,17 +1,20 @@
-//! `grasp_detection`: antipodal grasp candidates on a segment (offline: `detect` on PCD files).
+//! `grasp_detection`: the pipeline process (`run`: on the operator's segment selection, fetch
+//! the segment's map points from fusion, detect, validate, rank, publish `GraspCandidates`)
+//! and the offline `detect` on PCD files.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::time::Instant;
 
+mod process;
+
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use grasp_detection::candidates::detect;
-use grasp_detection::hand::{DetectParams, HandGeometry};
+use grasp_detection::config::GraspConfig;
 use grasp_detection::pcd::read_pcd;
 use grasp_detection::quality::GeometricScorer;
 use nalgebra::Point3;
-use serde::Deserialize;
 
 /// GPD-style antipodal grasp detection on the operator's selected segment.
 #[derive(Parser, Debug)]
@@ -26,6 +29,11 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Run as the pipeline process: on each `SelectSegment` command (`operator_commands`),
+    /// ask fusion for the segment's surface points and the scene around it, detect antipodal
+    /// candidates, validate them on the robot (IK, limits, self and map collision), rank them
+    /// by the paper's Eq. 8 and publish the ranked valid grasps on `grasp_candidates`.
+    Run,
     /// Antipodal candidates on a point cloud, before robot validation.
     ///
     /// Prints a table, then as the last line one JSON object
@@ -53,26 +61,6 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         top: usize,
     },
-}
-
-/// `config/grasp_detection.toml`.
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-struct Config {
-    hand: HandGeometry,
-    detect: DetectParams,
-}
-
-fn load_config(path: Option<&Path>) -> anyhow::Result<Config> {
-    let (path, explicit) = match path {
-        Some(p) => (p.to_path_buf(), true),
-        None => (PathBuf::from("config/grasp_detection.toml"), false),
-    };
-    match std::fs::read_to_string(&path) {
-        Ok(text) => Ok(transport::config::parse_toml(&text, &path)?),
-        Err(e) if !explicit && e.kind() == std::io::ErrorKind::NotFound => Ok(Config::default()),
-        Err(e) => Err(e).with_context(|| format!("reading {}", path.display())),
-    }
 }
 
 fn load_points(path: &Path) -> anyhow::Result<(Vec<Point3<f64>>, Point3<f64>)> {
@@ -111,8 +99,9 @@ fn p3(p: &Point3<f64>) -> [f64; 3] {
 
 fn try_main() -> anyhow::Result<()> {
     let cli = Cli::parse();
-    let mut config = load_config(cli.config.as_deref())?;
+    let mut config = GraspConfig::load(cli.config.as_deref())?;
     match cli.command {
+        Command::Run => process::run(&config)?,
         Command::Detect {
             cloud,
             scene,

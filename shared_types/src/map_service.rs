@@ -1,7 +1,7 @@
-//! Payloads of fusion's request-response services (an IPC contract; to move to
-//! `shared_types` once other processes use them).
+//! Payloads of the map's request-response services, answered by the fusion process.
 //!
-//! Two iceoryx2 request-response services, under the pipeline's service prefix:
+//! Two iceoryx2 request-response services, under the pipeline's service prefix
+//! ([`POINTS_SERVICE`], [`MESH_SERVICE`]):
 //!
 //! | service | request | response payload | response user header |
 //! | --- | --- | --- | --- |
@@ -18,6 +18,11 @@
 //! Every type is `#[repr(C)]`, `Pod`, `ZeroCopySend` with a versioned type name.
 
 use iceoryx2::prelude::ZeroCopySend;
+
+/// Service name, below the pipeline's service prefix, of the surface-points service.
+pub const POINTS_SERVICE: &str = "fusion/points";
+/// Service name, below the pipeline's service prefix, of the mesh service.
+pub const MESH_SERVICE: &str = "fusion/mesh";
 
 /// `PointsRequest::flags`: also return the scene points within `scene_radius_m`.
 pub const POINTS_WITH_SCENE: u32 = 1;
@@ -77,7 +82,7 @@ pub struct SurfacePoint {
 }
 
 /// One mesh triangle (a triangle soup: shared vertices repeat bit-identically, so a client
-/// rebuilds the indexed mesh by their bits; see `client::index_mesh`).
+/// rebuilds the indexed mesh by their bits; see `fusion::service::index_mesh`).
 #[repr(C)]
 #[derive(
     Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend,
@@ -134,25 +139,4 @@ pub struct MapResponseHeader {
     pub voxel_size_m: f32,
     /// Truncation distance, metres.
     pub truncation_m: f32,
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn layouts_are_pinned() {
-        assert_eq!(core::mem::size_of::<PointsRequest>(), 16);
-        assert_eq!(core::mem::size_of::<MeshRequest>(), 16);
-        assert_eq!(core::mem::size_of::<SurfacePoint>(), 32);
-        assert_eq!(core::mem::size_of::<MeshTriangle>(), 80);
-        assert_eq!(core::mem::size_of::<MapResponseHeader>(), 64);
-        assert_eq!(
-            core::mem::offset_of!(MapResponseHeader, frames_integrated),
-            16
-        );
-        assert_eq!(core::mem::offset_of!(MapResponseHeader, block_count), 48);
-        assert_eq!(core::mem::offset_of!(SurfacePoint, label), 24);
-        assert_eq!(core::mem::offset_of!(MeshTriangle, label), 72);
-    }
 }

@@ -1,0 +1,162 @@
+//! From the operator's selected segment to ranked, valid grasps: the work the pipeline process
+//! does on a `SelectSegment` command, on plain data (the map's surface points as fusion's
+//! points service returns them), so that it is tested and timed without iceoryx2.
+//!
+//! 1. The segment's and the surrounding scene's surface points (world frame) are brought into
+//!    the robot base frame.
+//! 2. Antipodal candidates on the segment ([`crate::candidates::detect_oriented`]), the PCA
+//!    normals oriented like the map's outward TSDF normals (an object fused from several
+//!    views has no single viewpoint), every hand checked against the scene's points too.
+//! 3. Validation and ranking on the robot ([`crate::validate::GraspValidator`]) against the
+//!    whole map (segment and scene), IK seeded from the arm's current joint positions.
+//! 4. [`fill_message`] writes the ranked valid grasps into a `GraspCandidates` message.
+
+use std::time::Instant;
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use shared_types::map_service::SurfacePoint;
+use shared_types::{GraspCandidate, GraspCandidates, MAX_GRASP_CANDIDATES, MAX_JOINTS, Pose};
+
+use crate::candidates::{Candidate, DetectError, DetectStats, detect_oriented};
+use crate::cloud::NormalOrientation;
+use crate::hand::{DetectParams, HandGeometry};
+use crate::quality::GraspScorer;
+use crate::validate::{GraspValidator, Rejections, ValidGrasp};
+
+/// The outcome of one selection.
+#[derive(Debug, Clone)]
+pub struct SelectionResult {
+    /// Antipodal candidates before validation (robot base frame), best `Q_GPD` first.
+    pub candidates: Vec<Candidate>,
+    /// Valid grasps ranked by `Q_grasp`, best first.
+    pub valid: Vec<ValidGrasp>,
+    /// Why the others were dropped.
+    pub rejections: Rejections,
+    /// Candidate generation statistics.
+    pub detect_stats: DetectStats,
+    /// Candidate generation and scoring time, ms.
+    pub detect_ms: f64,
+    /// Validation and ranking time, ms.
+    pub validate_ms: f64,
+}
+
+/// What a selection needs besides the map points.
+#[allow(missing_debug_implementations)] // holds a `dyn GraspScorer`
+pub struct SelectionContext<'a, 'r> {
+    /// Where the robot base is in the map's world frame.
+    pub world_from_base: Isometry3<f64>,
+    /// Hand geometry.
+    pub hand: &'a HandGeometry,
+    /// Candidate generation settings.
+    pub detect: &'a DetectParams,
+    /// `Q_GPD`.
+    pub scorer: &'a dyn GraspScorer,
+    /// Validation and ranking on the robot.
+    pub validator: &'a mut GraspValidator<'r>,
+    /// Current joint positions (robot joint order): the IK seed.
+    pub seed: &'a [f64],
+    /// Camera position in the world frame, for points without a map normal nearby.
+    pub fallback_viewpoint_world: Point3<f64>,
+}
+
+fn to_base(base_from_world: &Isometry3<f64>, p: &SurfacePoint) -> (Point3<f64>, Vector3<f64>) {
+    let [x, y, z] = p.position_m.map(f64::from);
+    let [nx, ny, nz] = p.normal.map(f64::from);
+    (
+        base_from_world * Point3::new(x, y, z),
+        base_from_world.rotation * Vector3::new(nx, ny, nz),
+    )
+}
+
+/// Detects, validates and ranks grasps on `segment` (surface points of the selected segment,
+/// world frame) among `scene` (the surface points around it, world frame).
+pub fn grasps_for_segment(
+    segment: &[SurfacePoint],
+    scene: &[SurfacePoint],
+    ctx: SelectionContext<'_, '_>,
+) -> Result<SelectionResult, DetectError> {
+    let base_from_world = ctx.world_from_base.inverse();
+    let (seg_points, seg_normals): (Vec<Point3<f64>>, Vec<Vector3<f64>>) =
+        segment.iter().map(|p| to_base(&base_from_world, p)).unzip();
+    let scene_points: Vec<Point3<f64>> = scene
+        .iter()
+        .map(|p| to_base(&base_from_world, p).0)
+        .collect();
+    let orientation = NormalOrientation::Reference {
+        points: &seg_points,
+        normals: &seg_normals,
+        fallback_viewpoint: base_from_world * ctx.fallback_viewpoint_world,
+    };
+    let t0 = Instant::now();
+    let (candidates, detect_stats) = detect_oriented(
+        &seg_points,
+        &scene_points,
+        &orientation,
+        ctx.hand,
+        ctx.detect,
+        ctx.scorer,
+    )?;
+    let t1 = Instant::now();
+    let mut map = scene_points;
+    map.extend_from_slice(&seg_points);
+    let (valid, rejections) = ctx.validator.validate(&candidates, &map, ctx.seed);
+    let t2 = Instant::now();
+    Ok(SelectionResult {
+        candidates,
+        valid,
+        rejections,
+        detect_stats,
+        detect_ms: (t1 - t0).as_secs_f64() * 1e3,
+        validate_ms: (t2 - t1).as_secs_f64() * 1e3,
+    })
+}
+
+fn pose(iso: &Isometry3<f64>) -> Pose {
+    let q = iso.rotation.quaternion();
+    Pose {
+        translation_m: iso.translation.vector.into(),
+        rotation_xyzw: [q.i, q.j, q.k, q.w],
+    }
+}
+
+fn joints(q: &[f64]) -> [f64; MAX_JOINTS] {
+    let mut out = [0.0; MAX_JOINTS];
+    for (o, v) in out.iter_mut().zip(q) {
+        *o = *v;
+    }
+    out
+}
+
+/// Writes `result` for `segment_id` into `out` (header left to the caller): the first
+/// [`MAX_GRASP_CANDIDATES`] ranked valid grasps, the counts of candidates and rejections.
+pub fn fill_message(segment_id: u32, result: &SelectionResult, out: &mut GraspCandidates) {
+    let n = result.valid.len().min(MAX_GRASP_CANDIDATES);
+    out.segment_id = segment_id;
+    out.candidate_count = n as u32;
+    out.sampled = result.candidates.len() as u32;
+    out.rejected_ik = result.rejections.ik;
+    out.rejected_collision = result.rejections.collision;
+    out.rejected_limits = result.rejections.limits;
+    for (rank, (slot, g)) in out.candidates.iter_mut().zip(&result.valid).enumerate() {
+        let c = &g.candidate;
+        *slot = GraspCandidate {
+            base_from_grasp: pose(&g.base_from_grasp),
+            base_from_pregrasp: pose(&g.base_from_pregrasp),
+            approach: c.approach.into(),
+            closing: c.closing.into(),
+            width_m: c.width,
+            q_gpd: g.terms.q_gpd,
+            q_com: g.terms.q_com,
+            q_lim: g.terms.q_lim,
+            q_sing: g.terms.q_sing,
+            q_grasp: g.terms.q_grasp,
+            ik_grasp: joints(&g.q_grasp),
+            ik_pregrasp: joints(&g.q_pregrasp),
+            rank: rank as u32,
+            joint_count: g.q_grasp.len().min(MAX_JOINTS) as u32,
+        };
+    }
+    for slot in &mut out.candidates[n..] {
+        *slot = GraspCandidate::default();
+    }
+}
