@@ -167,6 +167,100 @@ struct Active {
     start: Instant,
 }
 
+/// What a trajectory is checked against (see [`Driver::trajectory_check`]); the check
+/// itself ([`TrajectoryCheck::run`]) needs no driver and may run on another thread.
+#[derive(Debug, Clone)]
+pub struct TrajectoryCheck {
+    axes: Vec<Axis>,
+    start: Vec<f64>,
+    period: Duration,
+    limits: LimitsSection,
+    not_ready: Option<String>,
+}
+
+/// A trajectory that passed its check, for [`Driver::start_trajectory`].
+#[derive(Debug)]
+pub struct CheckedTrajectory {
+    traj: Trajectory,
+    /// Planned start from the check's time on, s (0: at once).
+    delay_s: f64,
+    /// The setpoints the check started from.
+    start: Vec<f64>,
+    /// For the log (clamped).
+    note: Option<String>,
+}
+
+impl TrajectoryCheck {
+    /// Structure, limits (or the clamp policy), planned start: every sample as it would be
+    /// sent. `now_ns`: `CLOCK_REALTIME`, for the planned start in `header.stamp_ns`.
+    pub fn run(
+        &self,
+        msg: &JointTrajectory,
+        now_ns: u64,
+    ) -> Result<CheckedTrajectory, TrajectoryError> {
+        if let Some(reason) = &self.not_ready {
+            return Err(TrajectoryError::NotReady {
+                id: msg.trajectory_id,
+                reason: reason.clone(),
+            });
+        }
+        let traj = Trajectory::from_message(msg, self.axes.len())?;
+        self.run_parsed(traj, msg.header.stamp_ns, now_ns)
+    }
+
+    /// [`TrajectoryCheck::run`] of a message already copied by
+    /// [`Trajectory::from_message`] (its valid points only: a cyclic loop hands that, not
+    /// the whole fixed-capacity message, to the thread that checks); `stamp_ns` is the
+    /// message's `header.stamp_ns`.
+    pub fn run_parsed(
+        &self,
+        mut traj: Trajectory,
+        stamp_ns: u64,
+        now_ns: u64,
+    ) -> Result<CheckedTrajectory, TrajectoryError> {
+        let id = traj.id;
+        if let Some(reason) = &self.not_ready {
+            return Err(TrajectoryError::NotReady {
+                id,
+                reason: reason.clone(),
+            });
+        }
+        let period_s = self.period.as_secs_f64();
+        let mut note = None;
+        match self.limits.on_violation {
+            Violation::Reject => traj.check(&self.axes, &self.start, period_s, &self.limits)?,
+            Violation::Clamp => {
+                let s = traj.fit_to_limits(&self.axes, &self.start, period_s, &self.limits)?;
+                if s > 1.0 {
+                    note = Some(format!(
+                        "trajectory {id} clamped: positions into the limits, {s:.2} times slower"
+                    ));
+                }
+            }
+        }
+        let delay_s = if stamp_ns == 0 {
+            0.0
+        } else {
+            (stamp_ns as f64 - now_ns as f64) * 1e-9
+        };
+        if delay_s > self.limits.max_start_delay_s {
+            return Err(TrajectoryError::Structure {
+                id,
+                message: format!(
+                    "planned start {delay_s:.1} s ahead, more than max_start_delay_s ({})",
+                    self.limits.max_start_delay_s
+                ),
+            });
+        }
+        Ok(CheckedTrajectory {
+            traj,
+            delay_s,
+            start: self.start.clone(),
+            note,
+        })
+    }
+}
+
 /// The arm driver.
 #[derive(Debug)]
 pub struct Driver {
@@ -184,6 +278,7 @@ pub struct Driver {
     ever_running: bool,
     was_running: bool,
     sync_missed_seen: u64,
+    missed_logged: u32,
     cyclic_tpdos: usize,
     velocity_mapped: bool,
     effort_mapped: bool,
@@ -286,6 +381,7 @@ impl Driver {
             ever_running: false,
             was_running: false,
             sync_missed_seen: 0,
+            missed_logged: 0,
             sample: None,
             cycle_reported: false,
             last_rx_ns: 0,
@@ -413,8 +509,17 @@ impl Driver {
         }
         self.link_up = up;
         self.consumer.reset();
+        // Not running from here on. The cycle that would record it does not run while the
+        // link is down: a stale `was_running` made the drives' communication EMCYs after
+        // the outage (RPDO time-out, 0x8250) latch as faults of a running arm, so the
+        // recovery ended Faulted instead of Running.
+        self.was_running = false;
         if up {
             self.event("CAN interface is back: bring-up of every drive".into());
+            // Drives that faulted because their master was gone get one fault reset each.
+            for n in &mut self.nodes {
+                n.fault_reset = true;
+            }
         } else {
             self.event("CAN interface down: drives stop on their own (RPDO time-out)".into());
             if self.active.take().is_some() {
@@ -719,14 +824,43 @@ impl Driver {
 
     /// A trajectory arrived (`now_ns`: `CLOCK_REALTIME`, for its planned start). Checked
     /// against the limits before anything is sent; in `reject` mode a violating one is
-    /// refused, in `clamp` mode accepted and clamped when sent.
+    /// refused, in `clamp` mode accepted and clamped when sent. The same as
+    /// [`Driver::trajectory_check`], [`TrajectoryCheck::run`] and
+    /// [`Driver::start_trajectory`] in one go; a cyclic loop runs the check (which samples
+    /// the whole trajectory at the SYNC rate) outside its real-time path.
     pub fn on_trajectory(
         &mut self,
         msg: &JointTrajectory,
         now: Instant,
         now_ns: u64,
     ) -> Result<u64, TrajectoryError> {
-        let r = self.accept(msg, now, now_ns);
+        let checked = self.trajectory_check().run(msg, now_ns);
+        self.start_trajectory(checked, now)
+    }
+
+    /// A snapshot of what a trajectory is checked against: axes, present setpoints,
+    /// limits, SYNC period, whether the driver can execute trajectories now.
+    pub fn trajectory_check(&self) -> TrajectoryCheck {
+        // Cheap enough for the cycle: 7 axes and setpoints.
+        TrajectoryCheck {
+            axes: self.nodes.iter().map(|n| n.axis.clone()).collect(),
+            start: self.nodes.iter().map(|n| n.setpoint).collect(),
+            period: self.settings.sync_period,
+            limits: self.settings.limits.clone(),
+            not_ready: self.stop_reason(),
+        }
+    }
+
+    /// Starts a trajectory that passed [`TrajectoryCheck::run`] (or counts its rejection):
+    /// on the first SYNC from now (or its planned start). Refused if the driver stopped
+    /// since the check, or if the setpoints moved since and the first point is now too far
+    /// from them.
+    pub fn start_trajectory(
+        &mut self,
+        checked: Result<CheckedTrajectory, TrajectoryError>,
+        now: Instant,
+    ) -> Result<u64, TrajectoryError> {
+        let r = checked.and_then(|c| self.accept(c, now));
         match &r {
             Ok(id) => {
                 self.stats.trajectories += 1;
@@ -742,56 +876,45 @@ impl Driver {
         r
     }
 
-    fn accept(
-        &mut self,
-        msg: &JointTrajectory,
-        now: Instant,
-        now_ns: u64,
-    ) -> Result<u64, TrajectoryError> {
-        let id = msg.trajectory_id;
+    fn accept(&mut self, c: CheckedTrajectory, now: Instant) -> Result<u64, TrajectoryError> {
+        let id = c.traj.id;
+        if let Some(n) = &c.note {
+            self.event(n.clone());
+        }
         if let Some(reason) = self.stop_reason() {
             return Err(TrajectoryError::NotReady { id, reason });
         }
-        let mut traj = Trajectory::from_message(msg, self.nodes.len())?;
-        let axes: Vec<Axis> = self.nodes.iter().map(|n| n.axis.clone()).collect();
-        let start: Vec<f64> = self.nodes.iter().map(|n| n.setpoint).collect();
-        let period = self.settings.sync_period;
-        match self.settings.limits.on_violation {
-            Violation::Reject => {
-                traj.check(&axes, &start, period.as_secs_f64(), &self.settings.limits)?
-            }
-            Violation::Clamp => {
-                let s =
-                    traj.fit_to_limits(&axes, &start, period.as_secs_f64(), &self.settings.limits)?;
-                if s > 1.0 {
-                    self.event(format!(
-                        "trajectory {id} clamped: positions into the limits, {s:.2} times slower"
-                    ));
+        // The check saw the setpoints of its snapshot; a running trajectory may have moved
+        // them since: the first point must still be near the present ones.
+        let mut first = [0.0f64; MAX_JOINTS];
+        c.traj.sample(0.0, &mut first);
+        for (j, n) in self.nodes.iter().enumerate().take(c.traj.joints) {
+            if (n.setpoint - c.start[j]).abs() > 1e-12 {
+                let d = (first[j] - n.setpoint).abs();
+                if d > self.settings.limits.max_start_deviation {
+                    return Err(TrajectoryError::Limit {
+                        id,
+                        joint: n.axis.name.clone(),
+                        t_s: 0.0,
+                        what: "distance of the first point from the present setpoint",
+                        value: d,
+                        limit: self.settings.limits.max_start_deviation,
+                    });
                 }
             }
         }
-        let delay_s = if msg.header.stamp_ns == 0 {
-            0.0
-        } else {
-            (msg.header.stamp_ns as f64 - now_ns as f64) * 1e-9
-        };
-        if delay_s > self.settings.limits.max_start_delay_s {
-            return Err(TrajectoryError::Structure {
-                id,
-                message: format!(
-                    "planned start {delay_s:.1} s ahead, more than max_start_delay_s ({})",
-                    self.settings.limits.max_start_delay_s
-                ),
-            });
-        }
         // Start on the SYNC grid, so that the samples are those the check saw.
+        let period = self.settings.sync_period;
         let mut start = self.sync.next_due();
-        if delay_s > 0.0 {
-            let k = (delay_s / period.as_secs_f64()).ceil() as u32;
+        if c.delay_s > 0.0 {
+            let k = (c.delay_s / period.as_secs_f64()).ceil() as u32;
             start += period * k;
         }
         let _ = now;
-        self.active = Some(Active { traj, start });
+        self.active = Some(Active {
+            traj: c.traj,
+            start,
+        });
         Ok(id)
     }
 
@@ -892,8 +1015,25 @@ impl Driver {
         self.sync_missed_seen = self.sync.missed();
         if self.was_running {
             self.stats.missed_cycles += skipped;
-            if !self.cycle_complete() {
+            let late = self
+                .nodes
+                .iter()
+                .find(|n| n.phase == Phase::Started && n.rx_this_cycle < self.cyclic_tpdos)
+                .map(|n| n.axis.node);
+            if late.is_some() {
                 self.stats.missed_cycles += 1;
+            }
+            // The first few missed cycles are logged with their cause.
+            if (skipped > 0 || late.is_some()) && self.missed_logged < 10 {
+                self.missed_logged += 1;
+                let what = match late {
+                    Some(node) => format!("node {node} answered late"),
+                    None => String::new(),
+                };
+                self.event(format!(
+                    "missed cycle at SYNC {}: {skipped} slot(s) skipped {what}",
+                    self.stats.syncs
+                ));
             }
         }
         if !self.cycle_reported && self.nodes.iter().any(|n| n.rx_this_cycle > 0) {
@@ -977,18 +1117,18 @@ impl Driver {
             n.last_cw = cw;
             let counts = n.axis.to_counts(target);
             for p in &self.plan.rpdos {
-                let values: Vec<Value> = p
-                    .mapping
-                    .objects()
-                    .iter()
-                    .map(|o| match o.addr {
+                // At most 8 objects in 8 bytes: no allocation in the cycle.
+                let objects = p.mapping.objects();
+                let mut values = [Value::u16(0); 8];
+                for (v, o) in values.iter_mut().zip(objects) {
+                    *v = match o.addr {
                         a if a == cia402::CONTROLWORD => Value::u16(cw),
                         a if a == cia402::TARGET_POSITION => Value::i32(counts),
                         a if a == cia402::MODES_OF_OPERATION => Value::i8(cia402::MODE_CSP),
                         _ => Value::from_raw(o.ty, 0),
-                    })
-                    .collect();
-                let (data, len) = p.mapping.pack_values(&values);
+                    };
+                }
+                let (data, len) = p.mapping.pack_values(&values[..objects.len().min(8)]);
                 let id = p.cob_id_base + u16::from(n.axis.node);
                 out.push(CanFrame::new(id, &data[..len]).expect("planned COB-ID"));
             }

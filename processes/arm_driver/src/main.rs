@@ -9,7 +9,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use arm_driver::config::DriverConfig;
-use arm_driver::driver::{Driver, DriverSettings, FrameUse, JointSample};
+use arm_driver::driver::{
+    CheckedTrajectory, Driver, DriverSettings, FrameUse, JointSample, TrajectoryCheck,
+};
+use arm_driver::trajectory::{Trajectory, TrajectoryError};
 use canbus::{
     BusKind, CanBus, CanFrameLog, Event, LinkState, LoggedFrame, LoggedFrameExt, log_flags,
 };
@@ -55,6 +58,14 @@ struct Args {
     #[arg(long)]
     sync_rate_hz: Option<f64>,
 }
+
+/// A trajectory for the check thread: the copied message (trajectory, `header.stamp_ns`,
+/// point count) or why it could not be copied, the driver's snapshot, `CLOCK_REALTIME`.
+type TrajectoryJob = (
+    Result<(Trajectory, u64, u32), TrajectoryError>,
+    TrajectoryCheck,
+    u64,
+);
 
 /// Batches every frame the driver sends and receives into `CanFrameLog` samples.
 struct FrameLog {
@@ -169,6 +180,28 @@ fn main() -> anyhow::Result<()> {
     })?;
     let names: Vec<String> = driver.axes().map(|a| a.name.clone()).collect();
 
+    // Checking a trajectory samples all of it at the SYNC rate (thousands of samples): a
+    // thread with normal scheduling does it (started before the loop turns real-time, so
+    // it does not inherit SCHED_FIFO), the loop only starts the checked trajectory.
+    let (check_tx, check_rx) = std::sync::mpsc::channel::<TrajectoryJob>();
+    let (checked_tx, checked) =
+        std::sync::mpsc::channel::<(u32, Result<CheckedTrajectory, TrajectoryError>)>();
+    std::thread::Builder::new()
+        .name("trajectory-check".into())
+        .spawn(move || {
+            for (parsed, check, now_ns) in check_rx {
+                let (points, r) = match parsed {
+                    Ok((traj, stamp_ns, points)) => {
+                        (points, check.run_parsed(traj, stamp_ns, now_ns))
+                    }
+                    Err(e) => (0, Err(e)),
+                };
+                if checked_tx.send((points, r)).is_err() {
+                    break;
+                }
+            }
+        })
+        .context("starting the trajectory check thread")?;
     if let Err(e) = canbus::set_realtime_priority(config.realtime_priority) {
         tracing::warn!(
             "cannot run with SCHED_FIFO priority {}: {e}; the driver runs with normal scheduling",
@@ -205,6 +238,9 @@ fn main() -> anyhow::Result<()> {
     );
     let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
     let mut next_heartbeat = Instant::now();
+    // The pipeline inputs are checked at most once per millisecond, not on every wake-up
+    // of the loop (a 1 kHz cycle wakes it several times).
+    let mut next_input = Instant::now();
     let mut out = Vec::new();
     loop {
         let now = Instant::now();
@@ -214,29 +250,48 @@ fn main() -> anyhow::Result<()> {
         if driver.shutdown_complete(now) {
             break;
         }
-        while let Some(t) = trajectories.receive()? {
-            match driver.on_trajectory(&t, now, shared_types::now_ns()) {
-                Ok(id) => tracing::info!(id, points = t.point_count, "executing trajectory"),
+        if now >= next_input {
+            next_input = now + Duration::from_millis(1);
+            while let Some(t) = trajectories.receive()? {
+                // Only the valid points are copied (the message has room for thousands).
+                let parsed = Trajectory::from_message(&t, names.len())
+                    .map(|p| (p, t.header.stamp_ns, t.point_count));
+                check_tx
+                    .send((parsed, driver.trajectory_check(), shared_types::now_ns()))
+                    .context("the trajectory check thread ended")?;
+            }
+            while let Some(c) = operator.receive()? {
+                match c.kind() {
+                    Ok(kind) => driver.on_operator(kind, now),
+                    Err(e) => tracing::warn!("operator command: {e}"),
+                }
+            }
+        }
+        while let Ok((points, r)) = checked.try_recv() {
+            match driver.start_trajectory(r, now) {
+                Ok(id) => tracing::info!(id, points, "executing trajectory"),
                 Err(e) => {
                     rt.count_error();
                     tracing::warn!("{e}");
                 }
             }
         }
-        while let Some(c) = operator.receive()? {
-            match c.kind() {
-                Ok(kind) => driver.on_operator(kind, now),
-                Err(e) => tracing::warn!("operator command: {e}"),
-            }
-        }
         driver.poll(now, &mut out);
-        for f in out.drain(..) {
-            match bus.send(&f) {
-                Ok(()) => log.push(
-                    LoggedFrame::from_frame(&f, shared_types::now_ns(), log_flags::TX),
-                    now,
-                ),
-                Err(canbus::BusError::Down(_)) => {}
+        if !out.is_empty() {
+            // One batch per wake-up (the cycle's RPDOs and SYNC: one system call).
+            let stamp_ns = shared_types::now_ns();
+            for f in out.drain(..) {
+                match bus.send(&f) {
+                    Ok(()) => log.push(LoggedFrame::from_frame(&f, stamp_ns, log_flags::TX), now),
+                    Err(canbus::BusError::Down(_)) => {}
+                    Err(e) => {
+                        rt.count_error();
+                        tracing::warn!("{e}");
+                    }
+                }
+            }
+            match bus.flush() {
+                Ok(()) | Err(canbus::BusError::Down(_)) => {}
                 Err(e) => {
                     rt.count_error();
                     tracing::warn!("{e}");

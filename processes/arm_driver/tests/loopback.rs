@@ -418,6 +418,7 @@ fn bus_errors_and_link_down_up() {
     r.run_until(Duration::from_secs(2), "running after reset", |r| {
         r.driver.is_running()
     });
+    r.run(Duration::from_millis(50));
     // Link down: frames stop; the drives quick-stop on their RPDO time-out.
     r.driver.on_link(false, r.t);
     r.link_down = true;
@@ -434,6 +435,12 @@ fn bus_errors_and_link_down_up() {
     assert_eq!(r.driver.health(r.t).0, HealthState::Faulted);
     r.driver.on_link(true, r.t);
     r.link_down = false;
+    // A drive reports the RPDO time-out of the outage (communication EMCY 0x8250) just
+    // after the link is back: logged during the bring-up, not latched as a fault of a
+    // running arm (the cycle did not run while down, so the driver must not still count
+    // itself running).
+    let emcy = CanFrame::new(0x081, &[0x50, 0x82, 0x11, 0, 0, 0, 0, 0]).unwrap();
+    r.driver.on_frame(&emcy, r.t, 0);
     r.run_until(
         Duration::from_secs(3),
         "running after the link is back",

@@ -631,7 +631,12 @@ impl SimDrive {
                 self.following_since = None;
             }
             let timeout = Duration::from_millis(self.params.rpdo_timeout_ms.into());
+            // Once per time-out, as a drive does: the quick stop it starts keeps the power
+            // state enabled (QuickStopActive), and repeating the EMCY on every poll until
+            // the master is back made the stale EMCYs of an outage reach the master after
+            // it had re-enabled the arm (a fault latched on recovery).
             if !timeout.is_zero()
+                && self.power.state() == State::OperationEnabled
                 && self
                     .last_rpdo
                     .is_some_and(|t| now.duration_since(t) > timeout)

@@ -59,6 +59,9 @@ struct Args {
     faults: Vec<(u64, FaultCommand)>,
 }
 
+/// How often the control socket is read (and the longest wait of the loop).
+const CONTROL_POLL: Duration = Duration::from_millis(5);
+
 /// The control socket: commands in, replies out, never blocking the loop.
 struct Control {
     socket: UnixDatagram,
@@ -151,16 +154,28 @@ fn main() -> anyhow::Result<()> {
     rt.set_state(HealthState::Running, "");
     let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
     let mut next_heartbeat = Instant::now();
+    // Fault injection commands are read every few ms, not on every wake-up: a 1 kHz cycle
+    // wakes the loop at least twice.
+    let mut next_control = Instant::now();
     let mut out = Vec::new();
     let mut tx_errors = 0u64;
     while !transport::shutdown_requested() {
         let now = Instant::now();
-        if let Some(c) = &control {
+        if let Some(c) = &control
+            && now >= next_control
+        {
+            next_control = now + CONTROL_POLL;
             c.poll(&mut sim, now);
         }
         sim.poll(now, &mut out);
-        for f in out.drain(..) {
-            if bus.send(&f).is_err() {
+        if !out.is_empty() {
+            // The answers of every drive to one SYNC leave in one batch.
+            for f in out.drain(..) {
+                if bus.send(&f).is_err() {
+                    tx_errors += 1;
+                }
+            }
+            if bus.flush().is_err() {
                 tx_errors += 1;
             }
         }
@@ -185,17 +200,26 @@ fn main() -> anyhow::Result<()> {
             );
             rt.heartbeat().context("heartbeat")?;
         }
-        let deadline = sim
+        let mut deadline = sim
             .next_deadline()
-            .unwrap_or(now + Duration::from_millis(5))
+            .unwrap_or(now + CONTROL_POLL)
             .min(next_heartbeat)
-            .min(now + Duration::from_millis(5));
-        match bus.recv(deadline.saturating_duration_since(Instant::now())) {
-            Ok(Some(Event::Frame { frame, .. })) => sim.on_frame(&frame, Instant::now()),
-            Ok(Some(Event::Error { error, .. })) => tracing::debug!("{error}"),
-            Ok(Some(Event::Link(state))) => tracing::warn!("link {state:?}"),
-            Ok(None) => {}
-            Err(e) => bail!("CAN bus: {e}"),
+            .min(now + CONTROL_POLL);
+        if control.is_some() {
+            deadline = deadline.min(next_control);
+        }
+        // Everything pending in one go: a SYNC cycle's RPDOs and SYNC are handled before
+        // the drives' answers are sent (one batch).
+        let mut timeout = deadline.saturating_duration_since(Instant::now());
+        for _ in 0..64 {
+            match bus.recv(timeout) {
+                Ok(Some(Event::Frame { frame, .. })) => sim.on_frame(&frame, Instant::now()),
+                Ok(Some(Event::Error { error, .. })) => tracing::debug!("{error}"),
+                Ok(Some(Event::Link(state))) => tracing::warn!("link {state:?}"),
+                Ok(None) => break,
+                Err(e) => bail!("CAN bus: {e}"),
+            }
+            timeout = Duration::ZERO;
         }
     }
     rt.set_state(HealthState::Stopping, "termination requested");

@@ -117,6 +117,8 @@ pub struct Rig {
     pub seen: Vec<Seen>,
     pub last_health: Option<(HealthState, String)>,
     pub joint_states: Vec<(Instant, JointState)>,
+    /// Sleep between the monitor's passes in [`Rig::pump`] (zero: wait for frames).
+    pub drain_interval: Duration,
     /// Last: dropped after every port of the rig, so that its cleanup finds no live node and
     /// removes the pipeline's shared memory.
     pub tp: TestPipeline,
@@ -277,6 +279,7 @@ impl Rig {
             seen: Vec::new(),
             last_health: None,
             joint_states: Vec::new(),
+            drain_interval: Duration::ZERO,
         };
         rig.wait_health(Duration::from_secs(60), "Running", |s, _| {
             s == HealthState::Running
@@ -299,19 +302,32 @@ impl Rig {
     }
 
     /// Reads everything pending: bus frames (recorded in `seen`), joint states, health.
+    /// One pass per wake-up: every frame the monitor holds (stamped with its reception
+    /// time by the bus, so reading late does not shift it), then the pipeline ports. With
+    /// `drain_interval` set the monitor sleeps that long between passes instead of waking
+    /// for every burst of frames (the 1 kHz test: the observer must not compete with the
+    /// processes it observes).
     pub fn pump(&mut self, wait: Duration) {
         let deadline = Instant::now() + wait;
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
-            if let Some(Event::Frame { frame, .. }) = self
-                .monitor
-                .recv(left.min(Duration::from_millis(2)))
-                .unwrap()
-            {
-                self.seen.push(Seen {
-                    at: Instant::now(),
-                    frame,
-                });
+            let mut timeout = if self.drain_interval.is_zero() {
+                left.min(Duration::from_millis(2))
+            } else {
+                std::thread::sleep(left.min(self.drain_interval));
+                Duration::ZERO
+            };
+            for _ in 0..4096 {
+                let Some(ev) = self.monitor.recv(timeout).unwrap() else {
+                    break;
+                };
+                timeout = Duration::ZERO;
+                if let Event::Frame { frame, stamp_ns } = ev {
+                    self.seen.push(Seen {
+                        at: instant_of(stamp_ns),
+                        frame,
+                    });
+                }
             }
             while let Some(s) = self.states.receive().unwrap() {
                 self.joint_states.push((Instant::now(), *s));
@@ -413,6 +429,14 @@ impl Rig {
         }
     }
 
+    /// Process ids of the driver and the simulator.
+    pub fn pids(&self) -> (u32, u32) {
+        (
+            self.driver.as_ref().map_or(0, Child::id),
+            self.sim.as_ref().map_or(0, Child::id),
+        )
+    }
+
     /// Sends SIGTERM to the driver and waits for its exit.
     pub fn terminate_driver(&mut self) -> ExitStatus {
         let mut c = self.driver.take().expect("driver running");
@@ -477,6 +501,40 @@ impl Drop for Rig {
             let _ = c.wait();
         }
     }
+}
+
+/// The `Instant` of a bus stamp (`CLOCK_REALTIME` ns): now, less the stamp's age.
+fn instant_of(stamp_ns: u64) -> Instant {
+    let now = Instant::now();
+    let age = shared_types::now_ns().saturating_sub(stamp_ns);
+    now.checked_sub(Duration::from_nanos(age)).unwrap_or(now)
+}
+
+/// CPU time (user + system) of process `pid` so far, in clock ticks (`/proc/PID/stat`).
+pub fn cpu_ticks(pid: u32) -> u64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // The fields after the command name (which may hold spaces) in parentheses.
+    let rest = stat.rsplit_once(')').map_or("", |r| r.1);
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let tick = |i: usize| f.get(i).and_then(|v| v.parse::<u64>().ok()).unwrap_or(0);
+    // utime and stime are fields 14 and 15 of stat(5); `rest` starts at field 3.
+    tick(11) + tick(12)
+}
+
+/// (busy, total) clock ticks of the whole machine (`/proc/stat`, idle and iowait idle).
+pub fn machine_ticks() -> (u64, u64) {
+    let stat = std::fs::read_to_string("/proc/stat").unwrap_or_default();
+    let v: Vec<u64> = stat
+        .lines()
+        .next()
+        .unwrap_or("")
+        .split_whitespace()
+        .skip(1)
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    let total: u64 = v.iter().sum();
+    let idle = v.get(3).copied().unwrap_or(0) + v.get(4).copied().unwrap_or(0);
+    (total - idle, total)
 }
 
 fn tail(s: &str, n: usize) -> String {
@@ -751,13 +809,36 @@ pub fn sync_1khz_bus_load(bus: BusUnderTest, max_missed_fraction: f64) {
     );
     // The monitor checking the cycle keeps up too (below the driver and the drives).
     let _ = canbus::set_realtime_priority(20);
+    rig.drain_interval = Duration::from_millis(5);
     let start: Vec<f64> = rig.latest_state().positions().to_vec();
+    // The baseline from a health report sent after the arm has been running a while (the
+    // one that reported Running may be up to a heartbeat period old).
+    rig.pump(Duration::from_millis(150));
+    rig.last_health = None;
+    rig.wait_health(Duration::from_secs(5), "reporting", |_, _| true);
     let miss0 = rig.counter("miss");
+    let (driver_pid, sim_pid) = rig.pids();
+    let me = std::process::id();
+    let cpu0 = [cpu_ticks(driver_pid), cpu_ticks(sim_pid), cpu_ticks(me)];
+    let machine0 = machine_ticks();
     let t0 = Instant::now();
     rig.seen.clear();
     rig.publish(&smooth_trajectory(41, &start, &DELTA, 2.0));
     rig.pump(Duration::from_millis(2500));
     let elapsed = t0.elapsed().as_secs_f64();
+    let cpu1 = [cpu_ticks(driver_pid), cpu_ticks(sim_pid), cpu_ticks(me)];
+    let machine1 = machine_ticks();
+    // CPU use over the run, % of one CPU (clock ticks are 10 ms).
+    let pct = |k: usize| (cpu1[k] - cpu0[k]) as f64 / elapsed;
+    let busy = (machine1.0 - machine0.0) as f64 / (machine1.1 - machine0.1).max(1) as f64;
+    eprintln!(
+        "1 kHz: CPU arm_driver {:.0} %, joint_sim {:.0} %, test {:.0} %, machine busy {:.0} % of {} CPUs",
+        pct(0),
+        pct(1),
+        pct(2),
+        busy * 100.0,
+        std::thread::available_parallelism().map_or(1, usize::from)
+    );
     rig.pump(Duration::from_millis(200));
     let miss = rig.counter("miss") - miss0;
     // Independent check from the bus: every node answered every SYNC with its TPDO1 (the
@@ -812,9 +893,12 @@ pub fn sync_1khz_bus_load(bus: BusUnderTest, max_missed_fraction: f64) {
         incomplete, 0,
         "SYNCs not answered by every drive: {per_node:?} for {cycles}"
     );
+    let log = rig.log("arm_driver");
+    let causes: Vec<&str> = log.lines().filter(|l| l.contains("missed cycle")).collect();
     assert!(
         miss as f64 <= max_missed_fraction * cycles as f64,
-        "{miss} missed cycles reported by the driver in {cycles}"
+        "{miss} missed cycles reported by the driver in {cycles}:\n{}",
+        causes.join("\n")
     );
     let d = rig.wait_health(Duration::from_secs(5), "holding", |s, d| {
         s == HealthState::Running && d.contains("holding")
