@@ -127,6 +127,11 @@ pub struct RunReport {
     /// pixels that lie in a segment whose pixels are mostly that object. 1 for ground-truth
     /// labels; it bounds what the fused labels can reach.
     pub frame_object_purity: f64,
+    /// The label images per object (mean over the views that see it with at least 50
+    /// pixels): the share of its pixels in its largest segment. Below 1 where every view
+    /// cuts the object into parts; fused labels join parts only where some view has them in
+    /// one segment (merges), so this bounds the purity from the other side.
+    pub frame_object_coverage: Vec<(String, f64)>,
 }
 
 /// An evaluation that could not run.
@@ -281,6 +286,7 @@ fn frame_purity(
     lh: usize,
     truth: &[u16],
     w: usize,
+    coverage: &mut std::collections::BTreeMap<u16, (f64, usize)>,
 ) -> Option<f64> {
     use std::collections::BTreeMap;
     let mut joint: BTreeMap<(u16, u16), usize> = BTreeMap::new();
@@ -308,12 +314,101 @@ fn frame_purity(
             e.0 += n;
         }
     }
+    // Largest segment per object.
+    let mut largest: BTreeMap<u16, usize> = BTreeMap::new();
+    for (&(_, t), &n) in &joint {
+        let e = largest.entry(t).or_insert(0);
+        *e = (*e).max(n);
+    }
+    for (t, (_, total)) in &per {
+        if *total >= 50 && scene.instance(*t).is_some_and(|i| !i.support) {
+            let e = coverage.entry(*t).or_insert((0.0, 0));
+            e.0 += largest[t] as f64 / *total as f64;
+            e.1 += 1;
+        }
+    }
     let vals: Vec<f64> = per
         .iter()
         .filter(|(t, (_, total))| *total >= 50 && scene.instance(**t).is_some_and(|i| !i.support))
         .map(|(_, (good, total))| *good as f64 / *total as f64)
         .collect();
     (!vals.is_empty()).then(|| vals.iter().sum::<f64>() / vals.len() as f64)
+}
+
+/// Diagnostics of one fused view on stderr (`FUSION_EVAL_TRACE` set): per frame segment of
+/// at least 100 pixels its instances (pixel shares) and the map label it was given, and the
+/// frame's merges.
+#[allow(clippy::too_many_arguments)]
+fn trace_frame(
+    scene: &Scene,
+    map: &TsdfMap,
+    view: usize,
+    labels: &[u16],
+    lw: usize,
+    lh: usize,
+    truth: &[u16],
+    depth: &[u16],
+    dv: &DepthView<'_>,
+) {
+    use std::collections::BTreeMap;
+    let w = dv.width;
+    let k = dv.intrinsics;
+    let mut joint: BTreeMap<u16, BTreeMap<u16, usize>> = BTreeMap::new();
+    // Object pixels below 2.1 cm (world z): base plates and floors.
+    let mut low: BTreeMap<u16, BTreeMap<u16, usize>> = BTreeMap::new();
+    for v in 0..lh {
+        for u in 0..lw {
+            let s = labels[v * lw + u];
+            if s != 0 {
+                let j = 2 * v * w + 2 * u;
+                let t = truth[j];
+                *joint.entry(s).or_default().entry(t).or_insert(0) += 1;
+                let d = f32::from(depth[j]) * dv.depth_scale_m;
+                let q = [
+                    ((2 * u) as f32 - k.cx) / k.fx * d,
+                    ((2 * v) as f32 - k.cy) / k.fy * d,
+                    d,
+                ];
+                if d > 0.0 && dv.world_from_camera.apply(q)[2] < 0.021 {
+                    *low.entry(s).or_default().entry(t).or_insert(0) += 1;
+                }
+            }
+        }
+    }
+    let m = map.last_matching();
+    let name = |t: u16| {
+        scene
+            .instance(t)
+            .map(|i| i.name.clone())
+            .unwrap_or_else(|| format!("#{t}"))
+    };
+    eprintln!("view {view}: merges {:?}", m.merges);
+    for (s, hist) in &joint {
+        let total: usize = hist.values().sum();
+        if total < 100 {
+            continue;
+        }
+        let mut parts: Vec<(usize, u16)> = hist.iter().map(|(t, n)| (*n, *t)).collect();
+        parts.sort_unstable_by(|a, b| b.cmp(a));
+        let desc: Vec<String> = parts
+            .iter()
+            .take(3)
+            .map(|(n, t)| {
+                let l = low.get(s).and_then(|h| h.get(t)).copied().unwrap_or(0);
+                format!(
+                    "{} {:.2} (low {:.2})",
+                    name(*t),
+                    *n as f64 / total as f64,
+                    l as f64 / *n as f64
+                )
+            })
+            .collect();
+        eprintln!(
+            "  segment {s:3} {total:6} px -> map label {:3}: {}",
+            m.label_of(*s),
+            desc.join(", ")
+        );
+    }
 }
 
 /// The point of triangle `t` closest to `p` (Ericson, Real-Time Collision Detection 5.1.5).
@@ -435,7 +530,15 @@ pub fn run(
         NoiseConfig::disabled()
     };
     let mut sim = SimCamera::new(&scene, camera, noise_cfg, SensorConfig::default())?;
-    let seg_cfg = segmentation::SegmentationConfig::default();
+    let mut seg_cfg = segmentation::SegmentationConfig::default();
+    // Diagnostics: `FUSION_EVAL_SEGMENTATION_SET="key=value;key=value"` overrides keys.
+    if let Some(set) = std::env::var_os("FUSION_EVAL_SEGMENTATION_SET") {
+        for item in set.to_string_lossy().split(';').filter(|s| !s.is_empty()) {
+            seg_cfg = seg_cfg
+                .with_override(item)
+                .map_err(|e| EvalError::Segmentation(e.to_string()))?;
+        }
+    }
     let mut segmenter = segmentation::Segmenter::new(seg_cfg)
         .map_err(|e| EvalError::Segmentation(e.to_string()))?;
     let mut params = opts.params;
@@ -450,7 +553,9 @@ pub fn run(
     let k = Pinhole::from_message(&camera.intrinsics());
     let poses = view_poses(aoi.center, opts.distance_m, opts.views)?;
     let mut integrate_s = 0.0;
+    let trace = std::env::var_os("FUSION_EVAL_TRACE").is_some();
     let (mut frame_purity_sum, mut frame_purity_n) = (0.0, 0usize);
+    let mut coverage = std::collections::BTreeMap::new();
     for (i, pose) in poses.iter().enumerate() {
         let iso = nalgebra::Isometry3::from_parts(
             nalgebra::Translation3::new(
@@ -537,7 +642,20 @@ pub fn run(
         map.integrate(&dv, Some(&lv))
             .map_err(|e| EvalError::Map(e.to_string()))?;
         integrate_s += t0.elapsed().as_secs_f64();
-        if let Some(p) = frame_purity(&scene, &label_img, label_k.0, label_k.1, &truth, w) {
+        if trace {
+            trace_frame(
+                &scene, &map, i, &label_img, label_k.0, label_k.1, &truth, &depth, &dv,
+            );
+        }
+        if let Some(p) = frame_purity(
+            &scene,
+            &label_img,
+            label_k.0,
+            label_k.1,
+            &truth,
+            w,
+            &mut coverage,
+        ) {
             frame_purity_sum += p;
             frame_purity_n += 1;
         }
@@ -665,6 +783,21 @@ pub fn run(
     };
     let (objects_out, purity) = purities(&per_instance);
     let (_, purity_with_contacts) = purities(&all_instance);
+    let frame_object_coverage: Vec<(String, f64)> = coverage
+        .iter()
+        .map(|(t, (sum, n))| {
+            let name = scene
+                .instance(*t)
+                .map(|i| i.name.clone())
+                .unwrap_or_else(|| format!("#{t}"));
+            (name, sum / *n as f64)
+        })
+        .collect();
+    if trace {
+        eprintln!(
+            "label images, share of each object in its largest segment: {frame_object_coverage:?}"
+        );
+    }
     let mut segs = Vec::new();
     let map_segments = map.segments(&mut crate::tsdf::SegmentScratch::default(), &mut segs);
     Ok(RunReport {
@@ -682,6 +815,7 @@ pub fn run(
         map_segments,
         blocks: map.slot_count(),
         integrate_ms: integrate_s * 1000.0 / poses.len().max(1) as f64,
+        frame_object_coverage,
         frame_object_purity: if frame_purity_n > 0 {
             frame_purity_sum / frame_purity_n as f64
         } else {

@@ -17,11 +17,14 @@
 //!    reused) when it has at least `new_segment_min_voxels` band voxels; smaller ones leave
 //!    their voxels unchanged.
 //! 3. **Merges.** Let `V_m = Σ_s c(s, m)`. Segment `s` *covers* label `m` when
-//!    `c(s, m) >= merge_min_voxels` and `c(s, m) >= merge_min_coverage * V_m`. Each frame in
-//!    which one segment covers both `m1` and `m2` adds 1 to their evidence; each frame in which
-//!    both are covered by different segments subtracts 1 (not below 0). When the evidence
-//!    reaches `merge_min_views`, the larger label is merged into the smaller (every voxel
-//!    relabelled). Evidence is kept in memory only (a restart delays a merge, no more).
+//!    `c(s, m) >= merge_min_voxels` and `c(s, m) >= merge_min_coverage * V_m`. A frame in
+//!    which one segment covers both `m1` and `m2` is a join of the pair, a frame in which
+//!    different segments cover them a separation. When
+//!    `joins - merge_separation_weight * separations >= merge_min_views`, the larger label is
+//!    merged into the smaller (every voxel relabelled). Evidence is kept in memory only (a
+//!    restart delays a merge, no more). With `split_adjacent`, of two frame segments that
+//!    touch in the label image and matched the same label, the one overlapping it less takes
+//!    its next match or a new label (off by default: it lowered purity on both scenes).
 //! 4. **Confidence rule** ([`vote`], once per voxel and frame): with frame label `l` and voxel
 //!    label/confidence `(m, c)`: if `m == 0` (or `c <= 0`): `(l, 1)`; if `m == l`:
 //!    `(m, min(c + 1, max_confidence))`; otherwise `c - 1`, and when that reaches 0 the voxel
@@ -61,6 +64,18 @@ pub struct LabelParams {
     /// most); a segment whose best label went to another takes its next match or a new
     /// label, which splits a label the frame sees as two objects.
     pub one_to_one: bool,
+    /// Two frame segments that touch in the label image (at least `adjacent_min_px` pixel
+    /// pairs) are two objects for the frame: when both match the same map label, the one
+    /// overlapping it less takes its next match not held by a touching segment, or a new
+    /// label. Segments that do not touch may still share a label (an object cut in two by
+    /// an occluder).
+    pub split_adjacent: bool,
+    /// Boundary pixel pairs (4-neighbours) from which two frame segments touch.
+    pub adjacent_min_px: u32,
+    /// Weight of a frame that sees two labels in different segments against the frames
+    /// that see them in one: they merge when `joins - weight * separations` reaches
+    /// `merge_min_views`.
+    pub merge_separation_weight: f32,
 }
 
 impl Default for LabelParams {
@@ -75,6 +90,9 @@ impl Default for LabelParams {
             merge_min_voxels: 30,
             merge_min_views: 3,
             one_to_one: false,
+            split_adjacent: false,
+            adjacent_min_px: 4,
+            merge_separation_weight: 1.0,
         }
     }
 }
@@ -102,6 +120,12 @@ impl LabelParams {
             if !(v.is_finite() && v > 0.0 && v <= 1.0) {
                 return bad(k, format!("expected a share in (0, 1], found {v}"));
             }
+        }
+        if !(self.merge_separation_weight.is_finite() && self.merge_separation_weight >= 0.0) {
+            return bad(
+                "merge_separation_weight",
+                format!("expected >= 0, found {}", self.merge_separation_weight),
+            );
         }
         if self.merge_min_coverage <= 0.5 {
             return bad(
@@ -188,8 +212,9 @@ impl Matching {
 /// Matches frames to the map and keeps the merge evidence between frames.
 #[derive(Debug, Clone, Default)]
 pub struct Labeller {
-    /// Evidence that two labels are one object, keyed `(smaller, larger)`.
-    evidence: BTreeMap<(u32, u32), u32>,
+    /// Evidence that two labels are one object, keyed `(smaller, larger)`: frames that saw
+    /// them in one segment (joins) and in different segments (separations).
+    evidence: BTreeMap<(u32, u32), (u32, u32)>,
     scratch_v: BTreeMap<u32, u32>,
     scratch_owner: BTreeMap<u32, u16>,
     scratch_claim: BTreeMap<u32, (u16, u32)>,
@@ -206,12 +231,12 @@ impl Labeller {
         self.evidence.clear();
     }
 
-    /// The evidence of the pair `(a, b)`.
-    pub fn evidence(&self, a: u32, b: u32) -> u32 {
+    /// The evidence of the pair `(a, b)`: `(joins, separations)`.
+    pub fn evidence(&self, a: u32, b: u32) -> (u32, u32) {
         self.evidence
             .get(&(a.min(b), a.max(b)))
             .copied()
-            .unwrap_or(0)
+            .unwrap_or((0, 0))
     }
 
     /// Matches one frame (module docs, steps 1–3).
@@ -219,12 +244,16 @@ impl Labeller {
     /// `overlaps` are the counts `c(s, m)` (any order, unique `(s, m)`; it is sorted in
     /// place); `segment_voxels` the band voxels per frame segment `(s, n_s)`, sorted by `s`;
     /// `next_label` the label counter (advanced for new labels). At most `max_merges` merges
-    /// are decided; further ones wait for a later frame.
+    /// are decided; further ones wait for a later frame. `adjacent` lists the pairs of
+    /// frame segments `(a, b)`, `a < b`, that touch in the label image, sorted (used with
+    /// `split_adjacent`).
+    #[allow(clippy::too_many_arguments)]
     pub fn match_frame(
         &mut self,
         params: &LabelParams,
         overlaps: &mut [Overlap],
         segment_voxels: &[(u16, u32)],
+        adjacent: &[(u16, u16)],
         next_label: &mut u32,
         max_merges: usize,
         out: &mut Matching,
@@ -307,21 +336,26 @@ impl Labeller {
                 for a in 0..nc {
                     for b in a + 1..nc {
                         let key = (covered[a].min(covered[b]), covered[a].max(covered[b]));
-                        *self.evidence.entry(key).or_insert(0) += 1;
+                        self.evidence.entry(key).or_insert((0, 0)).0 += 1;
                     }
                 }
             }
         }
+        if params.split_adjacent && !adjacent.is_empty() {
+            split_adjacent(params, overlaps, segment_voxels, adjacent, next_label, out);
+        }
         // Evidence against: both covered, by different segments.
-        let owner = &self.scratch_owner;
-        self.evidence.retain(|&(a, b), e| {
-            if let (Some(sa), Some(sb)) = (owner.get(&a), owner.get(&b))
-                && sa != sb
-            {
-                *e = e.saturating_sub(1);
+        if params.merge_min_views > 0 {
+            let owners: Vec<(u32, u16)> =
+                self.scratch_owner.iter().map(|(&m, &s)| (m, s)).collect();
+            for (i, &(a, sa)) in owners.iter().enumerate() {
+                for &(b, sb) in &owners[i + 1..] {
+                    if sa != sb {
+                        self.evidence.entry((a, b)).or_insert((0, 0)).1 += 1;
+                    }
+                }
             }
-            *e > 0
-        });
+        }
         // Covered labels that are not their segment's match keep their voxels (step 5).
         for (&m, &s) in &self.scratch_owner {
             if out.label_of(s) != m {
@@ -332,10 +366,11 @@ impl Labeller {
             return;
         }
         // Merges, smallest pairs first; a label merged away in this frame is not used again.
+        let weight = params.merge_separation_weight;
         let ready: Vec<(u32, u32)> = self
             .evidence
             .iter()
-            .filter(|(_, e)| **e >= params.merge_min_views)
+            .filter(|(_, (j, n))| *j as f32 - weight * *n as f32 >= params.merge_min_views as f32)
             .map(|(k, _)| *k)
             .collect();
         for (a, b) in ready {
@@ -372,8 +407,8 @@ impl Labeller {
             let (ra, rb) = (resolve(a), resolve(b));
             if ra != rb {
                 let key = (ra.min(rb), ra.max(rb));
-                let entry = self.evidence.entry(key).or_insert(0);
-                *entry = (*entry).max(e);
+                let entry = self.evidence.entry(key).or_insert((0, 0));
+                *entry = (entry.0.max(e.0), entry.1.max(e.1));
             }
         }
         for (_, l) in &mut out.assignment {
@@ -388,6 +423,93 @@ impl Labeller {
                     .expect("segment")]
                 .1
         });
+    }
+}
+
+/// The frame segments that touch a segment which matched the same label split off (see
+/// [`LabelParams::split_adjacent`]): per label, segments by decreasing overlap; one touching
+/// a segment that keeps the label takes its next match (thresholds as in step 1) that no
+/// touching segment holds, else a new label (or none when it is small).
+fn split_adjacent(
+    params: &LabelParams,
+    overlaps: &[Overlap],
+    segment_voxels: &[(u16, u32)],
+    adjacent: &[(u16, u16)],
+    next_label: &mut u32,
+    out: &mut Matching,
+) {
+    let touches = |a: u16, b: u16| adjacent.binary_search(&(a.min(b), a.max(b))).is_ok();
+    // Overlaps sorted by frame segment, then count (descending), then label.
+    let of = |s: u16| {
+        let start = overlaps.partition_point(|o| o.frame < s);
+        let end = overlaps.partition_point(|o| o.frame <= s);
+        &overlaps[start..end]
+    };
+    let mut order: Vec<(u32, u32, u16)> = out
+        .assignment
+        .iter()
+        .filter(|&&(_, l)| l != 0)
+        .map(|&(s, l)| {
+            let c = of(s).iter().find(|o| o.map == l).map_or(0, |o| o.count);
+            (l, c, s)
+        })
+        .collect();
+    if order.len() < 2 {
+        return;
+    }
+    order.sort_unstable_by(|a, b| a.0.cmp(&b.0).then(b.1.cmp(&a.1)).then(a.2.cmp(&b.2)));
+    let mut i = 0;
+    while i < order.len() {
+        let label = order[i].0;
+        let mut j = i;
+        while j < order.len() && order[j].0 == label {
+            j += 1;
+        }
+        for k in i + 1..j {
+            let s = order[k].2;
+            let keeps = |t: u16| {
+                order[i..k]
+                    .iter()
+                    .any(|&(_, _, o)| o == t && out.label_of(o) == label)
+            };
+            if !order[i..k]
+                .iter()
+                .any(|&(_, _, o)| keeps(o) && touches(s, o))
+            {
+                continue;
+            }
+            let mine = of(s);
+            let labelled: u32 = mine.iter().map(|o| o.count).sum();
+            let held_by_touching = |m: u32| {
+                out.assignment
+                    .iter()
+                    .any(|&(t, l)| l == m && t != s && touches(s, t))
+            };
+            let next = mine.iter().find(|o| {
+                o.map != label
+                    && o.count >= params.match_min_voxels
+                    && o.count as f32 >= params.match_min_overlap * labelled as f32
+                    && !held_by_touching(o.map)
+            });
+            let n_s = segment_voxels
+                .binary_search_by_key(&s, |&(f, _)| f)
+                .map_or(0, |x| segment_voxels[x].1);
+            let new = match next {
+                Some(o) => o.map,
+                None if n_s >= params.new_segment_min_voxels && *next_label < u32::MAX => {
+                    *next_label += 1;
+                    out.new_labels += 1;
+                    *next_label - 1
+                }
+                None => 0,
+            };
+            let x = out
+                .assignment
+                .binary_search_by_key(&s, |&(f, _)| f)
+                .expect("segment");
+            out.assignment[x].1 = new;
+        }
+        i = j;
     }
 }
 
@@ -433,6 +555,8 @@ mod tests {
             new_segment_min_voxels: 10,
             merge_min_voxels: 10,
             merge_min_views: 2,
+            merge_separation_weight: 1.0,
+            split_adjacent: true,
             ..LabelParams::default()
         }
     }
@@ -452,6 +576,7 @@ mod tests {
             &params(),
             &mut o,
             &[(1, 60), (2, 50), (3, 4)],
+            &[],
             &mut next,
             8,
             &mut m,
@@ -471,24 +596,114 @@ mod tests {
         let mut m = Matching::default();
         let frame = |l: &mut Labeller, next: &mut u32, m: &mut Matching| {
             let mut o = vec![ov(1, 3, 50), ov(1, 7, 40), ov(2, 5, 30)];
-            l.match_frame(&params(), &mut o, &[(1, 90), (2, 30)], next, 8, m);
+            l.match_frame(&params(), &mut o, &[(1, 90), (2, 30)], &[], next, 8, m);
         };
         frame(&mut l, &mut next, &mut m);
         assert!(m.merges.is_empty());
-        assert_eq!(l.evidence(3, 7), 1);
+        assert_eq!(l.evidence(3, 7), (1, 0));
         // Segment 1 matched label 3 but covers 7 too: it must not vote 7's voxels down.
         assert!(m.is_protected(7, 1));
         assert!(!m.is_protected(7, 2) && !m.is_protected(3, 1));
         // A frame that sees 3 and 7 in different segments takes the evidence back.
         let mut o = vec![ov(1, 3, 50), ov(2, 7, 40)];
-        l.match_frame(&params(), &mut o, &[(1, 50), (2, 40)], &mut next, 8, &mut m);
-        assert_eq!(l.evidence(3, 7), 0);
+        l.match_frame(
+            &params(),
+            &mut o,
+            &[(1, 50), (2, 40)],
+            &[],
+            &mut next,
+            8,
+            &mut m,
+        );
+        assert_eq!(l.evidence(3, 7), (1, 1));
         frame(&mut l, &mut next, &mut m);
         frame(&mut l, &mut next, &mut m);
         assert_eq!(m.merges, vec![(7, 3)]);
         assert_eq!(m.label_of(1), 3);
         assert_eq!(m.label_of(2), 5);
-        assert_eq!(l.evidence(3, 7), 0);
+        assert_eq!(l.evidence(3, 7), (0, 0));
+    }
+
+    #[test]
+    fn touching_segments_of_one_label_split() {
+        let mut l = Labeller::new();
+        let mut next = 10;
+        let mut m = Matching::default();
+        // Label 4 is seen by segments 1 (most), 2 (touching 1) and 3 (apart: occluded);
+        // segment 2 overlaps label 6 too.
+        let mut o = vec![ov(1, 4, 200), ov(2, 4, 40), ov(2, 6, 20), ov(3, 4, 30)];
+        l.match_frame(
+            &params(),
+            &mut o,
+            &[(1, 220), (2, 70), (3, 30)],
+            &[(1, 2)],
+            &mut next,
+            8,
+            &mut m,
+        );
+        assert_eq!(m.label_of(1), 4);
+        assert_eq!(m.label_of(2), 6, "next match");
+        assert_eq!(m.label_of(3), 4, "apart: keeps the label");
+        // Without another match: a new label.
+        let mut o = vec![ov(1, 4, 200), ov(2, 4, 40)];
+        l.match_frame(
+            &params(),
+            &mut o,
+            &[(1, 220), (2, 70)],
+            &[(1, 2)],
+            &mut next,
+            8,
+            &mut m,
+        );
+        assert_eq!((m.label_of(1), m.label_of(2)), (4, 10));
+        // Switched off: both keep it.
+        let p = LabelParams {
+            split_adjacent: false,
+            ..params()
+        };
+        let mut o = vec![ov(1, 4, 200), ov(2, 4, 40)];
+        l.match_frame(
+            &p,
+            &mut o,
+            &[(1, 220), (2, 70)],
+            &[(1, 2)],
+            &mut next,
+            8,
+            &mut m,
+        );
+        assert_eq!((m.label_of(1), m.label_of(2)), (4, 4));
+    }
+
+    #[test]
+    fn separations_outweigh_joins() {
+        let mut l = Labeller::new();
+        let mut next = 10;
+        let mut m = Matching::default();
+        let p = LabelParams {
+            merge_separation_weight: 2.0,
+            ..params()
+        };
+        let join = |l: &mut Labeller, next: &mut u32, m: &mut Matching| {
+            let mut o = vec![ov(1, 3, 50), ov(1, 7, 40)];
+            l.match_frame(&p, &mut o, &[(1, 90)], &[], next, 8, m);
+        };
+        let mut o = vec![ov(1, 3, 50), ov(2, 7, 40)];
+        l.match_frame(
+            &p,
+            &mut o,
+            &[(1, 50), (2, 40)],
+            &[(1, 2)],
+            &mut next,
+            8,
+            &mut m,
+        );
+        for _ in 0..3 {
+            join(&mut l, &mut next, &mut m);
+            assert!(m.merges.is_empty());
+        }
+        assert_eq!(l.evidence(3, 7), (3, 1));
+        join(&mut l, &mut next, &mut m);
+        assert_eq!(m.merges, vec![(7, 3)], "4 - 2 * 1 >= 2");
     }
 
     #[test]
@@ -502,12 +717,20 @@ mod tests {
         };
         // Both segments overlap label 4 only; segment 2 overlaps it more and keeps it.
         let mut o = vec![ov(1, 4, 20), ov(2, 4, 60)];
-        l.match_frame(&p, &mut o, &[(1, 30), (2, 70)], &mut next, 8, &mut m);
+        l.match_frame(&p, &mut o, &[(1, 30), (2, 70)], &[], &mut next, 8, &mut m);
         assert_eq!(m.label_of(2), 4);
         assert_eq!(m.label_of(1), 10, "split off with a new label");
         // Without one-to-one both keep it.
         let mut o = vec![ov(1, 4, 20), ov(2, 4, 60)];
-        l.match_frame(&params(), &mut o, &[(1, 30), (2, 70)], &mut next, 8, &mut m);
+        l.match_frame(
+            &params(),
+            &mut o,
+            &[(1, 30), (2, 70)],
+            &[],
+            &mut next,
+            8,
+            &mut m,
+        );
         assert_eq!((m.label_of(1), m.label_of(2)), (4, 4));
     }
 

@@ -322,6 +322,9 @@ pub struct TsdfMap {
     records: Vec<LabelRecord>,
     overlap: U64Map,
     overlaps: Vec<Overlap>,
+    /// Boundary pixel pairs of touching frame segments, and the touching pairs.
+    adjacency: U64Map,
+    adjacent: Vec<(u16, u16)>,
     segment_voxels: Vec<u32>,
     used_segments: Vec<u16>,
     segment_list: Vec<(u16, u32)>,
@@ -371,6 +374,8 @@ impl TsdfMap {
             records: Vec::new(),
             overlap: U64Map::with_capacity(1 << 14),
             overlaps: Vec::new(),
+            adjacency: U64Map::with_capacity(1 << 12),
+            adjacent: Vec::new(),
             segment_voxels: vec![0; 1 << 16],
             used_segments: Vec::new(),
             segment_list: Vec::new(),
@@ -481,6 +486,11 @@ impl TsdfMap {
     /// The per-block summary of slot `slot`.
     pub fn summary(&self, slot: usize) -> &BlockSummary {
         &self.summaries[slot]
+    }
+
+    /// The matching of the last label frame (assignment, merges, protected labels).
+    pub fn last_matching(&self) -> &Matching {
+        &self.matching
     }
 
     /// The slots changed by the last transaction, ascending.
@@ -696,8 +706,8 @@ impl TsdfMap {
         self.touched = touched;
         stats.update_us = us(t1);
         let t2 = std::time::Instant::now();
-        if labels.is_some() {
-            self.update_labels(stamp, &mut stats);
+        if let Some(l) = labels {
+            self.update_labels(stamp, l, &mut stats);
         }
         stats.labels_us = us(t2);
         let t3 = std::time::Instant::now();
@@ -967,7 +977,21 @@ impl TsdfMap {
         if self.avx2 {
             // SAFETY: the CPU has AVX2 and FMA (checked at construction).
             return unsafe {
-                self.integrate_block_avx2(slot, camera_from_world, depth, labels, update_tsdf)
+                match (labels, update_tsdf) {
+                    (Some(_), true) => {
+                        self.integrate_block_simd::<true>(slot, camera_from_world, depth, labels)
+                    }
+                    (None, true) => {
+                        self.integrate_block_simd::<false>(slot, camera_from_world, depth, None)
+                    }
+                    _ => self.integrate_block_avx2(
+                        slot,
+                        camera_from_world,
+                        depth,
+                        labels,
+                        update_tsdf,
+                    ),
+                }
             };
         }
         self.integrate_block_any(slot, camera_from_world, depth, labels, update_tsdf)
@@ -1151,10 +1175,268 @@ impl TsdfMap {
         (updated > 0, updated, surface_changed)
     }
 
+    /// The voxel loop of [`Self::integrate_block_with`] with the TSDF update, in AVX2
+    /// intrinsics, a row of 8 voxels at a time from projection to store: the row's
+    /// interleaved `Voxel`s are loaded as four registers, de-interleaved into distances and
+    /// weights (lane order 0 2 4 6 1 3 5 7), updated where the voxel has a measurement
+    /// (blend) and interleaved back; rows without a measurement are neither loaded nor
+    /// stored. The operations are those of the baseline loop in the same order (no FMA, the
+    /// same reciprocal table), so both give the same bits.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    fn integrate_block_simd<const LABELS: bool>(
+        &mut self,
+        slot: u32,
+        camera_from_world: &Rigid,
+        depth: &DepthView<'_>,
+        labels: Option<&LabelView<'_>>,
+    ) -> (bool, usize, bool) {
+        use core::arch::x86_64::*;
+        let p = self.params;
+        let vs = p.voxel_size_m;
+        let c = self.pool.block(slot as usize).block_index;
+        let origin = self.voxel_center(c, 0, 0, 0);
+        let p000 = camera_from_world.apply(origin);
+        let dx = scale(camera_from_world.column(0), vs);
+        let dy = scale(camera_from_world.column(1), vs);
+        let dz = scale(camera_from_world.column(2), vs);
+        let k = depth.intrinsics;
+        let (w, h) = (depth.width, depth.height);
+        let img = depth.depth;
+        debug_assert_eq!(img.len(), w * h);
+        let label_shift = self.label_shift;
+        let band_m = p.labels.band_voxels * vs;
+        let xs = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let ox = _mm256_mul_ps(_mm256_set1_ps(dx[0]), xs);
+        let oy = _mm256_mul_ps(_mm256_set1_ps(dx[1]), xs);
+        let oz = _mm256_mul_ps(_mm256_set1_ps(dx[2]), xs);
+        let (fx, fy) = (_mm256_set1_ps(k.fx), _mm256_set1_ps(k.fy));
+        let (cx, cy) = (_mm256_set1_ps(k.cx), _mm256_set1_ps(k.cy));
+        let one = _mm256_set1_ps(1.0);
+        let half = _mm256_set1_ps(0.5);
+        let neg_half = _mm256_set1_ps(-0.5);
+        let wf = _mm256_set1_ps(w as f32 - 0.5);
+        let hf = _mm256_set1_ps(h as f32 - 0.5);
+        let min_z = _mm256_set1_ps(p.min_depth_m.clamp(1e-3, 0.05));
+        let wi = _mm256_set1_epi32(w as i32);
+        let scale_m = _mm256_set1_ps(depth.depth_scale_m);
+        let trunc = _mm256_set1_ps(p.truncation_m);
+        let neg_trunc = _mm256_set1_ps(-p.truncation_m);
+        let (min_d, max_d) = (_mm256_set1_ps(p.min_depth_m), _mm256_set1_ps(p.max_depth_m));
+        let max_w = _mm256_set1_ps(p.max_weight);
+        let min_w = _mm256_set1_ps(p.surface_min_weight);
+        let vsv = _mm256_set1_ps(vs);
+        let band = _mm256_set1_ps(band_m);
+        let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(0x7FFF_FFFF));
+        let zero = _mm256_setzero_ps();
+        let zero_i = _mm256_setzero_si256();
+        // Natural order -> de-interleaved lane order, and back.
+        let perm = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
+        let unperm = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+        let inv_weight = self.inv_weight.as_ptr();
+        // `(w as usize).min(len - 1)` of the baseline: clamp to [0, len - 1], truncate.
+        let w_top = _mm256_set1_ps((self.inv_weight.len() - 1) as f32);
+        let voxels = self
+            .pool
+            .block_mut(slot as usize)
+            .voxels
+            .as_mut_ptr()
+            .cast::<f32>();
+        let mut updated = 0u32;
+        let mut surface = zero;
+        for z in 0..EDGE {
+            for y in 0..EDGE {
+                let rs = add(add(p000, scale(dy, y as f32)), scale(dz, z as f32));
+                let row = (z * EDGE + y) * EDGE;
+                let qx = _mm256_add_ps(_mm256_set1_ps(rs[0]), ox);
+                let qy = _mm256_add_ps(_mm256_set1_ps(rs[1]), oy);
+                let qz = _mm256_add_ps(_mm256_set1_ps(rs[2]), oz);
+                let inv = _mm256_div_ps(one, qz);
+                let uf = _mm256_add_ps(_mm256_mul_ps(_mm256_mul_ps(fx, qx), inv), cx);
+                let vf = _mm256_add_ps(_mm256_mul_ps(_mm256_mul_ps(fy, qy), inv), cy);
+                let ok = _mm256_and_ps(
+                    _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_GT_OQ>(qz, min_z),
+                        _mm256_and_ps(
+                            _mm256_cmp_ps::<_CMP_GE_OQ>(uf, neg_half),
+                            _mm256_cmp_ps::<_CMP_LT_OQ>(uf, wf),
+                        ),
+                    ),
+                    _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_GE_OQ>(vf, neg_half),
+                        _mm256_cmp_ps::<_CMP_LT_OQ>(vf, hf),
+                    ),
+                );
+                if _mm256_movemask_ps(ok) == 0 {
+                    continue;
+                }
+                let oki = _mm256_castps_si256(ok);
+                // Nearest pixel (0 where the voxel projects outside).
+                let ui = _mm256_and_si256(_mm256_cvttps_epi32(_mm256_add_ps(uf, half)), oki);
+                let vi = _mm256_and_si256(_mm256_cvttps_epi32(_mm256_add_ps(vf, half)), oki);
+                let px = _mm256_add_epi32(_mm256_mullo_epi32(vi, wi), ui);
+                let mut pa = [0u32; EDGE];
+                // SAFETY: `pa` holds 8 u32.
+                unsafe { _mm256_storeu_si256(pa.as_mut_ptr().cast(), px) };
+                // SAFETY: inside the image `0 <= ui < w` and `0 <= vi < h` (`uf < w - 0.5`,
+                // `uf >= -0.5`, the sum with 0.5 is exact there), else 0; `img` holds `w h`.
+                let raw = unsafe {
+                    let at = |j: usize| i32::from(*img.get_unchecked(pa[j] as usize));
+                    _mm256_setr_epi32(at(0), at(1), at(2), at(3), at(4), at(5), at(6), at(7))
+                };
+                let d = _mm256_mul_ps(_mm256_cvtepi32_ps(raw), scale_m);
+                let sdf = _mm256_sub_ps(d, qz);
+                let measured = _mm256_andnot_ps(
+                    _mm256_castsi256_ps(_mm256_cmpeq_epi32(raw, zero_i)),
+                    _mm256_and_ps(
+                        _mm256_cmp_ps::<_CMP_GE_OQ>(sdf, neg_trunc),
+                        _mm256_and_ps(
+                            _mm256_cmp_ps::<_CMP_GE_OQ>(d, min_d),
+                            _mm256_cmp_ps::<_CMP_LE_OQ>(d, max_d),
+                        ),
+                    ),
+                );
+                let valid = _mm256_and_ps(ok, measured);
+                let bits = _mm256_movemask_ps(valid) as u32;
+                if bits == 0 {
+                    continue;
+                }
+                updated += bits.count_ones();
+                // SAFETY: the row's 8 voxels are 32 f32 inside the block.
+                let ptr = unsafe { voxels.add(row * 4) };
+                let (v0, v1, v2, v3) = unsafe {
+                    (
+                        _mm256_loadu_ps(ptr),
+                        _mm256_loadu_ps(ptr.add(8)),
+                        _mm256_loadu_ps(ptr.add(16)),
+                        _mm256_loadu_ps(ptr.add(24)),
+                    )
+                };
+                let a = _mm256_castps_pd(_mm256_unpacklo_ps(v0, v1)); // t0 t2 w0 w2 | t1 t3 w1 w3
+                let b = _mm256_castps_pd(_mm256_unpacklo_ps(v2, v3)); // t4 t6 w4 w6 | t5 t7 w5 w7
+                let old_t = _mm256_castpd_ps(_mm256_unpacklo_pd(a, b)); // t0 t2 t4 t6 | t1 t3 t5 t7
+                let old_w = _mm256_castpd_ps(_mm256_unpackhi_pd(a, b));
+                let sdf_p = _mm256_permutevar8x32_ps(sdf, perm);
+                let valid_p = _mm256_permutevar8x32_ps(valid, perm);
+                let wix = _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(old_w, zero), w_top));
+                // SAFETY: indices in `0..inv_weight.len()` (clamped above).
+                let r = unsafe { _mm256_i32gather_ps::<4>(inv_weight, wix) };
+                let new_t = _mm256_mul_ps(
+                    _mm256_add_ps(_mm256_mul_ps(old_t, old_w), _mm256_min_ps(sdf_p, trunc)),
+                    r,
+                );
+                let new_w = _mm256_min_ps(_mm256_add_ps(old_w, one), max_w);
+                // Whether the block's summary can change (as in the baseline loop).
+                let changes = _mm256_or_ps(
+                    _mm256_or_ps(
+                        _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(old_t, abs_mask), vsv),
+                        _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(new_t, abs_mask), vsv),
+                    ),
+                    _mm256_or_ps(
+                        _mm256_xor_ps(
+                            _mm256_cmp_ps::<_CMP_LT_OQ>(old_t, zero),
+                            _mm256_cmp_ps::<_CMP_LT_OQ>(new_t, zero),
+                        ),
+                        _mm256_and_ps(
+                            _mm256_cmp_ps::<_CMP_LT_OQ>(old_w, min_w),
+                            _mm256_cmp_ps::<_CMP_GE_OQ>(new_w, min_w),
+                        ),
+                    ),
+                );
+                surface = _mm256_or_ps(surface, _mm256_and_ps(changes, valid_p));
+                let t = _mm256_blendv_ps(old_t, new_t, valid_p);
+                let wt = _mm256_blendv_ps(old_w, new_w, valid_p);
+                let lo = _mm256_castps_pd(_mm256_unpacklo_ps(t, wt)); // t0 w0 t2 w2 | t1 w1 t3 w3
+                let hi = _mm256_castps_pd(_mm256_unpackhi_ps(t, wt)); // t4 w4 t6 w6 | t5 w5 t7 w7
+                let n0 = _mm256_blend_pd::<0b0101>(_mm256_castps_pd(v0), lo);
+                let n1 = _mm256_blend_pd::<0b0101>(
+                    _mm256_castps_pd(v1),
+                    _mm256_permute_pd::<0b0101>(lo),
+                );
+                let n2 = _mm256_blend_pd::<0b0101>(_mm256_castps_pd(v2), hi);
+                let n3 = _mm256_blend_pd::<0b0101>(
+                    _mm256_castps_pd(v3),
+                    _mm256_permute_pd::<0b0101>(hi),
+                );
+                // SAFETY: as the loads.
+                unsafe {
+                    _mm256_storeu_ps(ptr, _mm256_castpd_ps(n0));
+                    _mm256_storeu_ps(ptr.add(8), _mm256_castpd_ps(n1));
+                    _mm256_storeu_ps(ptr.add(16), _mm256_castpd_ps(n2));
+                    _mm256_storeu_ps(ptr.add(24), _mm256_castpd_ps(n3));
+                }
+                if !LABELS {
+                    continue;
+                }
+                let Some(l) = labels else { continue };
+                // Label band: measured near the surface, or near the fused surface after
+                // this update.
+                let in_band = _mm256_and_ps(
+                    valid_p,
+                    _mm256_or_ps(
+                        _mm256_cmp_ps::<_CMP_LE_OQ>(_mm256_and_ps(sdf_p, abs_mask), band),
+                        _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_and_ps(t, abs_mask), band),
+                    ),
+                );
+                let mut lb = _mm256_movemask_ps(_mm256_permutevar8x32_ps(in_band, unperm)) as u32;
+                if lb == 0 {
+                    continue;
+                }
+                match label_shift {
+                    Some((sh, lw)) => {
+                        let (mut ua, mut va) = ([0u32; EDGE], [0u32; EDGE]);
+                        // SAFETY: 8 u32 each.
+                        unsafe {
+                            _mm256_storeu_si256(ua.as_mut_ptr().cast(), ui);
+                            _mm256_storeu_si256(va.as_mut_ptr().cast(), vi);
+                        }
+                        while lb != 0 {
+                            let x = lb.trailing_zeros() as usize;
+                            lb &= lb - 1;
+                            let s = l.labels[(va[x] >> sh) as usize * lw + (ua[x] >> sh) as usize];
+                            if s != 0 {
+                                self.records.push(LabelRecord {
+                                    slot,
+                                    voxel: (row + x) as u16,
+                                    frame_label: s,
+                                });
+                            }
+                        }
+                    }
+                    None => {
+                        let mut q = [[0.0f32; EDGE]; 4];
+                        // SAFETY: 8 f32 each.
+                        unsafe {
+                            _mm256_storeu_ps(q[0].as_mut_ptr(), qx);
+                            _mm256_storeu_ps(q[1].as_mut_ptr(), qy);
+                            _mm256_storeu_ps(q[2].as_mut_ptr(), qz);
+                            _mm256_storeu_ps(q[3].as_mut_ptr(), inv);
+                        }
+                        while lb != 0 {
+                            let x = lb.trailing_zeros() as usize;
+                            lb &= lb - 1;
+                            let qp = [q[0][x], q[1][x], q[2][x]];
+                            record_label(&mut self.records, l, qp, q[3][x], slot, row + x);
+                        }
+                    }
+                }
+            }
+        }
+        (
+            updated > 0,
+            updated as usize,
+            _mm256_movemask_ps(surface) != 0,
+        )
+    }
+
     /// Step 4: matching, propagation, merges and the confidence rule.
-    fn update_labels(&mut self, stamp: u32, stats: &mut FrameStats) {
+    fn update_labels(&mut self, stamp: u32, labels: &LabelView<'_>, stats: &mut FrameStats) {
         let lp = self.params.labels;
         stats.label_voxels = self.records.len();
+        self.adjacent.clear();
+        if lp.split_adjacent {
+            self.find_adjacent(labels);
+        }
         // Overlaps c(s, m): a voxel with a label was observed before this frame (labels are
         // only given to observed voxels, and the TSDF update leaves them alone).
         self.overlap.clear();
@@ -1196,6 +1478,7 @@ impl TsdfMap {
             &lp,
             &mut self.overlaps,
             &self.segment_list,
+            &self.adjacent,
             &mut next_label,
             MAX_MERGES_PER_COMMIT,
             &mut self.matching,
@@ -1240,6 +1523,40 @@ impl TsdfMap {
         for &(s, _) in &self.matching.assignment {
             self.frame_map[s as usize] = 0;
         }
+    }
+
+    /// The pairs of segments of label image `l` with at least `adjacent_min_px` 4-neighbour
+    /// pixel pairs between them, sorted, into `self.adjacent`.
+    fn find_adjacent(&mut self, l: &LabelView<'_>) {
+        self.adjacency.clear();
+        let (w, h) = (l.width, l.height);
+        let img = &l.labels[..w * h];
+        let key = |a: u16, b: u16| (u64::from(a.min(b)) << 16) | u64::from(a.max(b));
+        for v in 0..h {
+            let row = &img[v * w..(v + 1) * w];
+            for u in 0..w - 1 {
+                let (a, b) = (row[u], row[u + 1]);
+                if a != b && a != 0 && b != 0 {
+                    self.adjacency.add(key(a, b), 1);
+                }
+            }
+            if v + 1 < h {
+                let below = &img[(v + 1) * w..(v + 2) * w];
+                for (&a, &b) in row.iter().zip(below) {
+                    if a != b && a != 0 && b != 0 {
+                        self.adjacency.add(key(a, b), 1);
+                    }
+                }
+            }
+        }
+        let min = self.params.labels.adjacent_min_px;
+        self.adjacent.extend(
+            self.adjacency
+                .iter()
+                .filter(|&(_, n)| n >= min)
+                .map(|(k, _)| ((k >> 16) as u16, k as u16)),
+        );
+        self.adjacent.sort_unstable();
     }
 
     /// Keeps the summary of `slot`, made in this frame (`stamp`), up to date after a vote
@@ -1551,6 +1868,102 @@ pub(crate) mod tests {
             2.0
         );
         assert_eq!(map.frames_integrated(), 2);
+    }
+
+    /// The AVX2 voxel loop and the baseline loop give the same map bit for bit (noisy,
+    /// holed depth, tilted views, labels read by subsampling and by projection).
+    #[test]
+    fn simd_and_baseline_voxel_loops_agree() {
+        let k = Pinhole {
+            fx: 150.0,
+            fy: 150.0,
+            cx: 79.5,
+            cy: 59.5,
+        };
+        let mut a = TsdfMap::in_memory(MapParams::default(), 8192).unwrap();
+        let mut b = TsdfMap::in_memory(MapParams::default(), 8192).unwrap();
+        #[cfg(target_arch = "x86_64")]
+        {
+            b.avx2 = false;
+        }
+        let (lw, lh) = (80, 60);
+        for f in 0..6u64 {
+            let depth: Vec<u16> = (0..160 * 120)
+                .map(|i| {
+                    let (u, v) = ((i % 160) as f32, (i / 160) as f32);
+                    if (i * 7 + f as usize * 13).is_multiple_of(31) {
+                        return 0;
+                    }
+                    let d = 0.5 + 0.08 * (u / 13.0 + f as f32).sin() + 0.04 * (v / 7.0).cos();
+                    (d * 1000.0).round() as u16
+                })
+                .collect();
+            let labels: Vec<u16> = (0..lw * lh)
+                .map(|i| {
+                    let (u, v) = (i % lw, i / lw);
+                    if (u + v) % 17 == 0 {
+                        0
+                    } else {
+                        1 + (u / 20 + 4 * (v / 20)) as u16
+                    }
+                })
+                .collect();
+            let ang = 0.1 * f as f32;
+            let pose = Rigid {
+                rotation: [
+                    [ang.cos(), 0.0, ang.sin()],
+                    [0.0, 1.0, 0.0],
+                    [-ang.sin(), 0.0, ang.cos()],
+                ],
+                translation: [0.01 * f as f32, -0.003 * f as f32, 0.002],
+            };
+            // Even frames: segmentation's half-resolution convention; odd: other intrinsics.
+            let lk = if f % 2 == 0 {
+                Pinhole {
+                    fx: 75.0,
+                    fy: 75.0,
+                    cx: 39.5,
+                    cy: 29.5,
+                }
+            } else {
+                Pinhole {
+                    fx: 74.0,
+                    fy: 76.0,
+                    cx: 40.0,
+                    cy: 29.0,
+                }
+            };
+            let lv = LabelView {
+                labels: &labels,
+                width: lw,
+                height: lh,
+                intrinsics: lk,
+            };
+            let dv = view(&depth, k, pose, f);
+            let lab = (f != 3).then_some(&lv);
+            let sa = a.integrate(&dv, lab).unwrap();
+            let sb = b.integrate(&dv, lab).unwrap();
+            assert_eq!(
+                (
+                    sa.updated_voxels,
+                    sa.label_voxels,
+                    sa.changed_blocks,
+                    sa.new_labels
+                ),
+                (
+                    sb.updated_voxels,
+                    sb.label_voxels,
+                    sb.changed_blocks,
+                    sb.new_labels
+                ),
+                "frame {f}"
+            );
+            assert!(sa.updated_voxels > 1000 && (f == 3 || sa.label_voxels > 100));
+            assert_eq!(a.checksum(), b.checksum(), "frame {f}");
+            for slot in 0..a.slot_count() {
+                assert_eq!(a.summary(slot), b.summary(slot), "frame {f} slot {slot}");
+            }
+        }
     }
 
     #[test]
