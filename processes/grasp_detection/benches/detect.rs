@@ -1,7 +1,9 @@
 //! Click to ranked grasps: a 10,000-point segment (a 7 cm can, fused from all sides) on the
 //! ground in front of the default arm, 500 samples, one thread: candidate generation and
 //! scoring, then validation (IK for grasp and pre-grasp, self- and map collision) and ranking.
-//! Median of 7 runs (seeds 1..=7).
+//! Median of 7 runs (seeds 1..=7). The JSON figures are the thread's CPU time (what one
+//! dedicated core would take; this machine is shared), the wall-clock medians are printed
+//! beside them.
 //!
 //! `cargo bench -p grasp_detection --bench detect`
 
@@ -15,6 +17,17 @@ use grasp_detection::ranking::RankingWeights;
 use grasp_detection::synthetic::{cylinder, ground};
 use grasp_detection::validate::{GraspValidator, ValidationParams, ValidatorSetup};
 use nalgebra::Point3;
+
+/// CPU time of the calling thread, ms.
+fn thread_cpu_ms() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes the timespec it is given.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 * 1e3 + ts.tv_nsec as f64 / 1e6
+}
 
 fn main() {
     let cfg_path =
@@ -34,7 +47,7 @@ fn main() {
     let mut rows = Vec::new();
     println!(
         "{:>4} {:>10} {:>14} {:>10} {:>6}  rejections",
-        "seed", "detect ms", "validate ms", "candidates", "valid"
+        "seed", "detect ms", "validate ms", "candidates", "valid (thread CPU time)"
     );
     for seed in 1..=7u64 {
         let params = DetectParams {
@@ -58,18 +71,19 @@ fn main() {
             },
         )
         .unwrap();
-        let t0 = Instant::now();
+        let (t0, c0) = (Instant::now(), thread_cpu_ms());
         let (cands, _) = detect(&can, &floor, &view, &hand, &params, &scorer).unwrap();
-        let t1 = Instant::now();
+        let (t1, c1) = (Instant::now(), thread_cpu_ms());
         let (valid, rej) = v.validate(&cands, &map, &home);
-        let t2 = Instant::now();
-        let (d, r) = ((t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3);
+        let (t2, c2) = (Instant::now(), thread_cpu_ms());
+        let (dw, rw) = ((t1 - t0).as_secs_f64() * 1e3, (t2 - t1).as_secs_f64() * 1e3);
+        let (d, r) = (c1 - c0, c2 - c1);
         println!(
-            "{seed:>4} {d:>10.1} {r:>14.1} {:>10} {:>6}  {rej:?}",
+            "{seed:>4} {d:>10.1} {r:>14.1} {:>10} {:>6}  (wall {dw:.1} + {rw:.1} ms) {rej:?}",
             cands.len(),
             valid.len()
         );
-        rows.push((d, r, cands.len(), valid.len()));
+        rows.push((d, r, cands.len(), valid.len(), dw, rw));
     }
     let median = |mut v: Vec<f64>| {
         v.sort_by(f64::total_cmp);
@@ -79,8 +93,10 @@ fn main() {
     let r = median(rows.iter().map(|r| r.1).collect());
     let c = median(rows.iter().map(|r| r.2 as f64).collect());
     let n = median(rows.iter().map(|r| r.3 as f64).collect());
+    let dw = median(rows.iter().map(|r| r.4).collect());
+    let rw = median(rows.iter().map(|r| r.5).collect());
     println!(
-        "median: detect {d:.1} ms + validate and rank {r:.1} ms = {:.1} ms (target: click to ranked valid grasps <= 200 ms)",
+        "median thread CPU: detect {d:.1} ms + validate and rank {r:.1} ms = {:.1} ms (target: click to ranked valid grasps <= 200 ms); wall: {dw:.1} + {rw:.1} ms",
         d + r
     );
     println!(

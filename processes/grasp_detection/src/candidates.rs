@@ -101,6 +101,21 @@ pub enum DetectError {
     Params(String),
 }
 
+/// A point of a sample's slab in the sample's frame: `d = point - sample`, `dn = d . n`,
+/// `db = d . b`; for segment points also the normal's components `nn`, `nb`, `na`.
+struct LocalPoint {
+    dn: f64,
+    db: f64,
+    nn: f64,
+    nb: f64,
+    na: f64,
+    idx: u32,
+    /// Within the fingers' slab (`|d . a| <= hand_height / 2 + clearance`), not only the palm's.
+    finger_slab: bool,
+    /// Not the segment's own point.
+    foreign: bool,
+}
+
 struct SlabPoint {
     x: f64,
     y: f64,
@@ -138,19 +153,29 @@ impl Bins {
         self.min_palm.fill(f64::INFINITY);
     }
 
+    /// The bin of `y`, `None` outside the bins. (`t as usize` truncates, which is the floor
+    /// for `t >= 0`: no libm call in the hot loop.)
+    #[inline]
     fn bin(&self, y: f64) -> Option<usize> {
-        let b = ((y - self.y0) / self.width).floor();
-        (b >= 0.0 && (b as usize) < self.min_all.len()).then_some(b as usize)
+        let t = (y - self.y0) / self.width;
+        (t >= 0.0 && t < self.min_all.len() as f64).then_some(t as usize)
+    }
+
+    /// The bin of `y` clamped to `[0, last]`.
+    #[inline]
+    fn clamped(&self, y: f64, last: usize) -> usize {
+        let t = (y - self.y0) / self.width;
+        if t > 0.0 { (t as usize).min(last) } else { 0 }
     }
 
     /// Minimum over the bins overlapping `[lo, hi]` (inclusive of partial bins: conservative).
     fn min(&self, v: &[f64], lo: f64, hi: f64) -> f64 {
-        let a = ((lo - self.y0) / self.width).floor().max(0.0) as usize;
-        let b = (((hi - self.y0) / self.width).floor().max(0.0) as usize).min(v.len() - 1);
-        v[a.min(v.len() - 1)..=b]
-            .iter()
-            .copied()
-            .fold(f64::INFINITY, f64::min)
+        let last = v.len() - 1;
+        let (a, b) = (self.clamped(lo, last), self.clamped(hi, last));
+        if a > b {
+            return f64::INFINITY;
+        }
+        v[a..=b].iter().copied().fold(f64::INFINITY, f64::min)
     }
 }
 
@@ -235,6 +260,8 @@ pub fn detect_oriented(
     let mut nb = Vec::new();
     let mut seg_slab_idx = Vec::new();
     let mut coll_slab_idx = Vec::new();
+    let mut seg_local: Vec<LocalPoint> = Vec::new();
+    let mut coll_local: Vec<LocalPoint> = Vec::new();
     let mut seg_pts: Vec<SlabPoint> = Vec::new();
     let mut sorted: Vec<SlabPoint> = Vec::new();
     let mut bin_of: Vec<usize> = Vec::new();
@@ -256,30 +283,71 @@ pub fn detect_oriented(
         let n = frame.normal;
         let b = a.cross(&n);
         // The slab |z| <= hand_height/2 is the same for every orientation (z = hand axis = a).
+        // Every point in it is expressed once in the sample's frame (n, b); per orientation
+        // its hand coordinates are then two 2-D dot products.
         seg_slab_idx.clear();
         seg_grid.within(&seg, &p, crop, &mut seg_slab_idx);
-        seg_slab_idx.retain(|&i| (seg[i as usize] - p).dot(&a).abs() <= half_h);
+        seg_local.clear();
+        seg_local.extend(seg_slab_idx.iter().filter_map(|&i| {
+            let d = seg[i as usize] - p;
+            (d.dot(&a).abs() <= half_h).then(|| {
+                let nr = &normals[i as usize];
+                LocalPoint {
+                    dn: d.dot(&n),
+                    db: d.dot(&b),
+                    nn: nr.dot(&n),
+                    nb: nr.dot(&b),
+                    na: nr.dot(&a),
+                    idx: i,
+                    finger_slab: true,
+                    foreign: false,
+                }
+            })
+        }));
         coll_slab_idx.clear();
         coll_grid.within(&coll, &p, crop, &mut coll_slab_idx);
-        coll_slab_idx.retain(|&i| (coll[i as usize] - p).dot(&a).abs() <= half_palm);
+        coll_local.clear();
+        coll_local.extend(coll_slab_idx.iter().filter_map(|&i| {
+            let d = coll[i as usize] - p;
+            let da = d.dot(&a).abs();
+            (da <= half_palm).then(|| LocalPoint {
+                dn: d.dot(&n),
+                db: d.dot(&b),
+                nn: 0.0,
+                nb: 0.0,
+                na: 0.0,
+                idx: i,
+                finger_slab: da <= half_h + clr,
+                foreign: foreign[i as usize],
+            })
+        }));
 
         for k in 0..params.num_orientations {
             let theta = -std::f64::consts::FRAC_PI_2
                 + std::f64::consts::PI * (k as f64 + 0.5) / params.num_orientations as f64;
             let approach = -(n * theta.cos() + b * theta.sin());
             let closing = a.cross(&approach);
+            // approach and closing in the (n, b, a) frame: x = d . approach, y = d . closing
+            // (d has no component along a that matters for x and y: a is orthogonal to both).
+            let (an, ab) = (approach.dot(&n), approach.dot(&b));
+            let (cn, cb, ca) = (closing.dot(&n), closing.dot(&b), closing.dot(&a));
             bins.reset();
-            for &i in &coll_slab_idx {
-                let d = coll[i as usize] - p;
-                let (x, y) = (d.dot(&approach), d.dot(&closing));
+            for q in &coll_local {
+                let (x, y) = (q.dn * an + q.db * ab, q.dn * cn + q.db * cb);
+                // Plain comparisons, not f64::min: x is never NaN here, and min's NaN
+                // handling doubles the cost of this loop.
                 if let Some(bi) = bins.bin(y) {
-                    bins.min_palm[bi] = bins.min_palm[bi].min(x);
-                    if d.dot(&a).abs() > half_h + clr {
+                    if x < bins.min_palm[bi] {
+                        bins.min_palm[bi] = x;
+                    }
+                    if !q.finger_slab {
                         continue;
                     }
-                    bins.min_all[bi] = bins.min_all[bi].min(x);
-                    if foreign[i as usize] {
-                        bins.min_foreign[bi] = bins.min_foreign[bi].min(x);
+                    if x < bins.min_all[bi] {
+                        bins.min_all[bi] = x;
+                    }
+                    if q.foreign && x < bins.min_foreign[bi] {
+                        bins.min_foreign[bi] = x;
                     }
                 }
             }
@@ -288,18 +356,19 @@ pub fn detect_oriented(
             seg_pts.clear();
             bin_of.clear();
             counts.fill(0);
-            for &i in &seg_slab_idx {
-                let d = seg[i as usize] - p;
-                let (x, y) = (d.dot(&approach), d.dot(&closing));
+            for q in &seg_local {
+                let (x, y) = (q.dn * an + q.db * ab, q.dn * cn + q.db * cb);
                 let Some(bi) = bins.bin(y) else { continue };
-                bins.min_segment[bi] = bins.min_segment[bi].min(x);
+                if x < bins.min_segment[bi] {
+                    bins.min_segment[bi] = x;
+                }
                 counts[bi] += 1;
                 bin_of.push(bi);
                 seg_pts.push(SlabPoint {
                     x,
                     y,
-                    nc: normals[i as usize].dot(&closing),
-                    idx: i,
+                    nc: q.nn * cn + q.nb * cb + q.na * ca,
+                    idx: q.idx,
                 });
             }
             starts[0] = 0;
@@ -322,24 +391,17 @@ pub fn detect_oriented(
             let starts = &starts;
             let slice = |lo: f64, hi: f64| -> &[SlabPoint] {
                 let last = starts.len() - 2;
-                let a = ((lo - bins.y0) / bins.width)
-                    .floor()
-                    .clamp(0.0, last as f64) as usize;
-                let b = ((hi - bins.y0) / bins.width)
-                    .floor()
-                    .clamp(0.0, last as f64) as usize;
+                let (a, b) = (bins.clamped(lo, last), bins.clamped(hi, last));
+                if a > b {
+                    return &[];
+                }
                 &sorted[starts[a]..starts[b + 1]]
             };
             // Extreme y of the segment points between the fingers (lo, hi) and in reach (x <= t),
             // found from the outside in, bin by bin.
             let extremes = |lo: f64, hi: f64, t: f64| -> Option<(f64, f64)> {
                 let last = starts.len() - 2;
-                let a = ((lo - bins.y0) / bins.width)
-                    .floor()
-                    .clamp(0.0, last as f64) as usize;
-                let b = ((hi - bins.y0) / bins.width)
-                    .floor()
-                    .clamp(0.0, last as f64) as usize;
+                let (a, b) = (bins.clamped(lo, last), bins.clamped(hi, last));
                 let ok = |q: &&SlabPoint| q.y > lo && q.y < hi && q.x <= t;
                 let ymin = (a..=b)
                     .filter(|&k| bins.min_segment[k] <= t)

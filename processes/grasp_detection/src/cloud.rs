@@ -43,70 +43,140 @@ pub fn voxelize(points: &[Point3<f64>], voxel: f64) -> Vec<Point3<f64>> {
         .collect()
 }
 
-/// A uniform grid over points for radius queries.
+/// `v.floor() as i64` without a libm call (the baseline x86-64 target has no SSE4.1 `roundsd`;
+/// this sits in the hottest loops).
+#[inline]
+fn floor_i64(v: f64) -> i64 {
+    let t = v as i64;
+    if (t as f64) > v { t - 1 } else { t }
+}
+
+/// A uniform grid over points for radius queries: a dense block of cells over the points'
+/// bounding box, in compressed-row form (`start[c]..start[c + 1]` indexes `ids`), so that a
+/// query reads a few contiguous runs and hashes nothing.
 #[derive(Debug, Clone)]
 pub struct Grid {
     cell: f64,
-    cells: HashMap<[i64; 3], Vec<u32>>,
+    origin: [i64; 3],
+    dims: [i64; 3],
+    start: Vec<u32>,
+    ids: Vec<u32>,
 }
 
+/// Cells a grid may hold before it coarsens its cells (memory bound: 4 bytes a cell).
+const MAX_GRID_CELLS: i64 = 1 << 22;
+
 impl Grid {
-    /// Indexes `points` with cells of edge `cell` (use the typical query radius).
+    /// Indexes `points` with cells of edge `cell` (use the typical query radius; a grid whose
+    /// bounding box would need more than 4 M cells uses larger cells, which only costs time).
     pub fn new(points: &[Point3<f64>], cell: f64) -> Self {
-        let mut cells: HashMap<[i64; 3], Vec<u32>> = HashMap::new();
-        for (i, p) in points.iter().enumerate() {
-            cells.entry(Self::key(p, cell)).or_default().push(i as u32);
+        let mut cell = cell;
+        let mut lo = [0i64; 3];
+        let mut dims = [1i64; 3];
+        for _ in 0..64 {
+            let mut hi = [i64::MIN; 3];
+            lo = [i64::MAX; 3];
+            for p in points {
+                let k = Self::key(p, cell);
+                for d in 0..3 {
+                    lo[d] = lo[d].min(k[d]);
+                    hi[d] = hi[d].max(k[d]);
+                }
+            }
+            if points.is_empty() {
+                lo = [0; 3];
+                hi = [0; 3];
+            }
+            dims = [hi[0] - lo[0] + 1, hi[1] - lo[1] + 1, hi[2] - lo[2] + 1];
+            if dims.iter().product::<i64>() <= MAX_GRID_CELLS {
+                break;
+            }
+            cell *= 2.0;
         }
-        Self { cell, cells }
+        let n = dims.iter().product::<i64>() as usize;
+        let mut start = vec![0u32; n + 1];
+        let index = |k: [i64; 3]| -> usize {
+            (((k[2] - lo[2]) * dims[1] + (k[1] - lo[1])) * dims[0] + (k[0] - lo[0])) as usize
+        };
+        let cells: Vec<usize> = points.iter().map(|p| index(Self::key(p, cell))).collect();
+        for &c in &cells {
+            start[c + 1] += 1;
+        }
+        for c in 0..n {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut ids = vec![0u32; points.len()];
+        for (i, &c) in cells.iter().enumerate() {
+            ids[fill[c] as usize] = i as u32;
+            fill[c] += 1;
+        }
+        Self {
+            cell,
+            origin: lo,
+            dims,
+            start,
+            ids,
+        }
     }
 
     fn key(p: &Point3<f64>, cell: f64) -> [i64; 3] {
         [
-            (p.x / cell).floor() as i64,
-            (p.y / cell).floor() as i64,
-            (p.z / cell).floor() as i64,
+            floor_i64(p.x / cell),
+            floor_i64(p.y / cell),
+            floor_i64(p.z / cell),
         ]
+    }
+
+    /// Calls `visit` with the ids of each run of cells (one x-row at a time) that can hold
+    /// points within `radius` of `q`; stops when it returns `true`.
+    #[inline]
+    fn runs(&self, q: &Point3<f64>, radius: f64, mut visit: impl FnMut(&[u32]) -> bool) {
+        let lo = Self::key(&Point3::new(q.x - radius, q.y - radius, q.z - radius), self.cell);
+        let hi = Self::key(&Point3::new(q.x + radius, q.y + radius, q.z + radius), self.cell);
+        let clamp = |v: i64, d: usize| (v - self.origin[d]).clamp(0, self.dims[d] - 1);
+        if (0..3).any(|d| hi[d] < self.origin[d] || lo[d] > self.origin[d] + self.dims[d] - 1) {
+            return;
+        }
+        let (x0, x1) = (clamp(lo[0], 0), clamp(hi[0], 0));
+        for z in clamp(lo[2], 2)..=clamp(hi[2], 2) {
+            for y in clamp(lo[1], 1)..=clamp(hi[1], 1) {
+                let row = (z * self.dims[1] + y) * self.dims[0];
+                let (a, b) = (
+                    self.start[(row + x0) as usize] as usize,
+                    self.start[(row + x1 + 1) as usize] as usize,
+                );
+                if visit(&self.ids[a..b]) {
+                    return;
+                }
+            }
+        }
     }
 
     /// Indices of the points within `radius` of `q`, appended to `out`.
     pub fn within(&self, points: &[Point3<f64>], q: &Point3<f64>, radius: f64, out: &mut Vec<u32>) {
-        let r = (radius / self.cell).ceil() as i64;
-        let c = Self::key(q, self.cell);
         let r2 = radius * radius;
-        for dx in -r..=r {
-            for dy in -r..=r {
-                for dz in -r..=r {
-                    if let Some(ids) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) {
-                        out.extend(
-                            ids.iter()
-                                .copied()
-                                .filter(|&i| (points[i as usize] - q).norm_squared() <= r2),
-                        );
-                    }
-                }
-            }
-        }
+        self.runs(q, radius, |ids| {
+            out.extend(
+                ids.iter()
+                    .copied()
+                    .filter(|&i| (points[i as usize] - q).norm_squared() <= r2),
+            );
+            false
+        });
     }
 
     /// Whether any point lies within `radius` of `q`.
     pub fn any_within(&self, points: &[Point3<f64>], q: &Point3<f64>, radius: f64) -> bool {
-        let r = (radius / self.cell).ceil() as i64;
-        let c = Self::key(q, self.cell);
         let r2 = radius * radius;
-        for dx in -r..=r {
-            for dy in -r..=r {
-                for dz in -r..=r {
-                    if let Some(ids) = self.cells.get(&[c[0] + dx, c[1] + dy, c[2] + dz])
-                        && ids
-                            .iter()
-                            .any(|&i| (points[i as usize] - q).norm_squared() <= r2)
-                    {
-                        return true;
-                    }
-                }
-            }
-        }
-        false
+        let mut found = false;
+        self.runs(q, radius, |ids| {
+            found = ids
+                .iter()
+                .any(|&i| (points[i as usize] - q).norm_squared() <= r2);
+            found
+        });
+        found
     }
 }
 

@@ -26,6 +26,8 @@ pub struct GraspConfig {
     pub robot: RobotSection,
     /// `[process]`: the pipeline process.
     pub process: ProcessSection,
+    /// `[scoring]`: which grasp quality ranks the candidates (learned CNN or geometric).
+    pub scoring: crate::classifier::ScoringConfig,
 }
 
 /// `[robot]`.
@@ -59,6 +61,9 @@ pub struct ProcessSection {
     pub map_timeout_ms: u64,
     /// Segments with fewer surface points are refused, points.
     pub min_segment_points: usize,
+    /// The learned classifier scores at most this many candidates per selection (0: all;
+    /// about 0.1 ms each): each sample's best first.
+    pub max_rescored: usize,
 }
 
 impl Default for ProcessSection {
@@ -67,6 +72,7 @@ impl Default for ProcessSection {
             scene_radius_m: 0.25,
             map_timeout_ms: 2000,
             min_segment_points: 30,
+            max_rescored: 500,
         }
     }
 }

@@ -7,13 +7,19 @@
 //! - [`hand`]: hand geometry and parameters; [`config`]: the typed config file;
 //! - [`selection`]: from a selected segment's map points to ranked valid grasps (what the
 //!   pipeline process does on a selection);
+//! - [`grasp_image`], [`classifier`]: GPD-style grasp images and the learned grasp-quality CNN
+//!   (hand-written inference), with the switch between it and the geometric score;
+//! - [`grasp_set`]: labelled grasp sets (the committed held-out test objects).
 //!
 //! The library never touches iceoryx2; `main.rs` wires it to the pipeline.
 #![warn(missing_docs)]
 
 pub mod candidates;
+pub mod classifier;
 pub mod cloud;
 pub mod config;
+pub mod grasp_image;
+pub mod grasp_set;
 pub mod hand;
 pub mod pcd;
 pub mod quality;

@@ -65,6 +65,9 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
         friction_cone_deg: config.detect.friction_cone_deg,
         min_viable: config.detect.min_viable,
     };
+    let scoring = grasp_detection::classifier::Scoring::from_config(&config.scoring)
+        .context("loading the grasp-quality model")?;
+    tracing::info!(scoring = scoring.name(), "grasp quality");
     let world_from_base = config.robot.world_from_base.isometry();
     let mut seed = robot_config
         .home_configuration(robot)
@@ -146,6 +149,8 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                     hand: &config.hand,
                     detect: &config.detect,
                     scorer: &scorer,
+                    scoring: &scoring,
+                    max_rescored: config.process.max_rescored,
                     validator: &mut validator,
                     seed: &seed,
                     fallback_viewpoint_world: viewpoint,

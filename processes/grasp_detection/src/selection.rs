@@ -18,6 +18,7 @@ use shared_types::map_service::SurfacePoint;
 use shared_types::{GraspCandidate, GraspCandidates, MAX_GRASP_CANDIDATES, MAX_JOINTS, Pose};
 
 use crate::candidates::{Candidate, DetectError, DetectStats, detect_oriented};
+use crate::classifier::Scoring;
 use crate::cloud::NormalOrientation;
 use crate::hand::{DetectParams, HandGeometry};
 use crate::quality::GraspScorer;
@@ -49,8 +50,14 @@ pub struct SelectionContext<'a, 'r> {
     pub hand: &'a HandGeometry,
     /// Candidate generation settings.
     pub detect: &'a DetectParams,
-    /// `Q_GPD`.
+    /// The geometric `Q_GPD` that picks the finger placement within each orientation.
     pub scorer: &'a dyn GraspScorer,
+    /// The final grasp quality: the geometric score, or the learned classifier re-scoring
+    /// the candidates.
+    pub scoring: &'a Scoring,
+    /// The learned classifier scores at most this many candidates (0: all): first each
+    /// sample's best, then the rest in geometric order, so that the set stays diverse.
+    pub max_rescored: usize,
     /// Validation and ranking on the robot.
     pub validator: &'a mut GraspValidator<'r>,
     /// Current joint positions (robot joint order): the IK seed.
@@ -88,7 +95,7 @@ pub fn grasps_for_segment(
         fallback_viewpoint: base_from_world * ctx.fallback_viewpoint_world,
     };
     let t0 = Instant::now();
-    let (candidates, detect_stats) = detect_oriented(
+    let (mut candidates, detect_stats) = detect_oriented(
         &seg_points,
         &scene_points,
         &orientation,
@@ -96,6 +103,15 @@ pub fn grasps_for_segment(
         ctx.detect,
         ctx.scorer,
     )?;
+    if matches!(ctx.scoring, Scoring::Learned(_)) {
+        limit_diverse(&mut candidates, ctx.max_rescored);
+    }
+    ctx.scoring.rescore(
+        &seg_points,
+        &(base_from_world * ctx.fallback_viewpoint_world),
+        ctx.detect,
+        &mut candidates,
+    );
     let t1 = Instant::now();
     let mut map = scene_points;
     map.extend_from_slice(&seg_points);
@@ -109,6 +125,21 @@ pub fn grasps_for_segment(
         detect_ms: (t1 - t0).as_secs_f64() * 1e3,
         validate_ms: (t2 - t1).as_secs_f64() * 1e3,
     })
+}
+
+/// Keeps at most `max` of `candidates` (sorted best first; 0: keep all): each sample's best
+/// first, then the others in order.
+fn limit_diverse(candidates: &mut Vec<Candidate>, max: usize) {
+    if max == 0 || candidates.len() <= max {
+        return;
+    }
+    let mut seen = std::collections::HashSet::new();
+    let (mut first, mut rest): (Vec<Candidate>, Vec<Candidate>) =
+        candidates.drain(..).partition(|c| seen.insert(c.sample));
+    first.truncate(max);
+    rest.truncate(max - first.len());
+    first.append(&mut rest);
+    *candidates = first;
 }
 
 fn pose(iso: &Isometry3<f64>) -> Pose {
