@@ -169,6 +169,12 @@ describe!(OperatorCommand, [
     header: "", command_id: "", kind: "1 aoi, 2 select, 3 execute, 4 abort, 5 reset", segment_id: "",
     aoi_center_m: "m, header.frame_id", aoi_radius_m: "m",
 ]);
+describe!(ProcedureState, [
+    header: "", phase: "1 idle, 2 exploring, 3 segmented, 4 selected, 5 candidates ready, 6 executing, 7 done, 8 failed",
+    selected_segment: "map segment id, 0 none", last_command_id: "", aoi_center_m: "m, world frame",
+    aoi_radius_m: "m, 0 none", views_done: "count", views_total: "count", candidate_count: "count",
+    executing_rank: "0 best", unknown_fraction: "share", detail: "",
+]);
 describe!(ProcessHealth, [
     header: "", name: "", pid: "", state: "1 starting, 2 running, 3 degraded, 4 faulted, 5 stopping",
     uptime_ns: "ns", loop_count: "count", error_count: "count", dropped_samples: "count", detail: "",

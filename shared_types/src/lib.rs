@@ -29,7 +29,9 @@ mod label_frame;
 pub mod layout;
 pub mod map_service;
 mod operator_command;
+pub mod plan_service;
 mod probe;
+mod procedure_state;
 mod process_health;
 mod registry;
 mod segment_table;
@@ -46,6 +48,7 @@ pub use joint_trajectory::{JointTrajectory, MAX_TRAJECTORY_POINTS, TrajectoryPoi
 pub use label_frame::LabelFrame;
 pub use operator_command::{OperatorCommand, OperatorCommandKind};
 pub use probe::ProbeSample;
+pub use procedure_state::{ProcedurePhase, ProcedureState};
 pub use process_health::{HealthState, ProcessHealth};
 pub use registry::{MESSAGE_TYPE_NAMES, MessageVisitor, visit_message_type};
 pub use segment_table::{MAX_SEGMENTS, SegmentInfo, SegmentTable};

@@ -36,6 +36,7 @@ registry!(
     JointState,
     JointTrajectory,
     OperatorCommand,
+    ProcedureState,
     ProcessHealth,
     ProbeSample,
     CanFrameLog,

@@ -1,0 +1,730 @@
+//! `operator`: the operator process (browser UI server, procedure, exploration) and its
+//! command line.
+
+mod planner;
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::mpsc::{self, Receiver};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use clap::{Parser, Subcommand};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use operator::api::{
+    self, CandidatesJson, CommandReply, CommandRequest, GraspJson, HealthJson, SegmentJson,
+    StatusReport, ViewJson,
+};
+use operator::config::{ENV_ACCESS_TOKEN, OperatorConfig};
+use operator::executor::{Exploration, MotionExecutor, MotionGoal, MotionStatus};
+use operator::nbv::{AreaGrid, DepthView, RayFan};
+use operator::procedure::{Effect, Event, Phase, Procedure};
+use operator::server::{self, BackendRequest, MapRequest, Shared};
+use operator::views::{ViewArm, plan_views};
+use operator::{client, robot_view};
+use shared_types::ProcedureState;
+use shared_types::map_service::MeshRequest;
+use shared_types::{
+    DepthFrame, FrameId, GraspCandidates, HealthState, JointState, OperatorCommand,
+    OperatorCommandKind, ProcessHealth, SegmentInfo, SegmentTable,
+};
+use transport::service::MapClient;
+use transport::{Flow, Runtime, Subscriber};
+
+const LONG_ABOUT: &str = "\
+The operator process of rescue-grasp and its command line.
+
+`operator run` (the default) is the pipeline process: it owns the grasping procedure (idle, \
+exploring, segmented, selected, candidates ready, executing, done, failed), publishes every \
+accepted command on `operator_commands` and the procedure's state on `procedure_state`, plans \
+the exploration's view poses and moves the camera through them via the motion planner, and \
+serves the browser UI and a JSON API over HTTP + WebSocket (config/operator.toml [server]; \
+loopback by default, an access token is required on any other address).
+
+The other subcommands talk to a running `operator run` over its HTTP API \
+(POST /api/command, GET /api/status), so scripts get the same answers as the UI: exit code 0 \
+when the command was accepted, 2 when the procedure refused it (the reason is printed), 1 when \
+the process could not be reached.";
+
+#[derive(Parser, Debug)]
+#[command(name = "operator", version, about = "Operator process and command line of rescue-grasp", long_about = LONG_ABOUT)]
+struct Cli {
+    /// Operator config file (default: operator.toml next to $RG_PIPELINE_CONFIG, else
+    /// config/operator.toml).
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    /// Address of the running operator process for the client subcommands (default: the
+    /// config's [server] bind and port).
+    #[arg(long, global = true, env = "RG_OPERATOR_ADDR")]
+    addr: Option<std::net::SocketAddr>,
+    /// Access token (overrides server.access_token).
+    #[arg(long, global = true, env = ENV_ACCESS_TOKEN, hide_env_values = true)]
+    token: Option<String>,
+    #[command(subcommand)]
+    command: Option<Cmd>,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Run the operator process in the pipeline (the default).
+    Run,
+    /// Place the area of interest at X Y Z (world frame, m) and start exploring it.
+    #[command(allow_negative_numbers = true)]
+    Aoi {
+        /// Centre x, m.
+        x: f64,
+        /// Centre y, m.
+        y: f64,
+        /// Centre z, m.
+        z: f64,
+        /// Radius, m (default: [aoi] default_radius_m).
+        #[arg(long)]
+        radius: Option<f64>,
+    },
+    /// Select map segment ID as the object to grasp.
+    Select {
+        /// Segment id (as listed by `operator status`).
+        id: u32,
+    },
+    /// Confirm: execute the best (or the given) ranked grasp of the selected segment.
+    Execute {
+        /// Candidate rank, 0 = best.
+        #[arg(long, default_value_t = 0)]
+        rank: u32,
+    },
+    /// Stop the arm now (never refused).
+    Abort,
+    /// Forget the map, the area and the selection; back to idle.
+    Reset,
+    /// Print the procedure's state, segments, candidates and every process's health.
+    Status {
+        /// Print the full status document as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn main() -> ExitCode {
+    transport::default_sigpipe();
+    transport::init_logging();
+    let cli = Cli::parse();
+    let path = cli
+        .config
+        .clone()
+        .unwrap_or_else(|| transport::config::default_process_config("operator.toml"));
+    let result = (|| -> anyhow::Result<ExitCode> {
+        let mut config = OperatorConfig::load(&path)?;
+        config
+            .apply_env_token(cli.token.clone(), &path)
+            .context("applying the access token")?;
+        match cli.command.unwrap_or(Cmd::Run) {
+            Cmd::Run => run(&config).map(|()| ExitCode::SUCCESS),
+            cmd => client_command(&config, cli.addr, cmd),
+        }
+    })();
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("operator: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+// ---- command line client -------------------------------------------------------------------
+
+fn client_command(
+    config: &OperatorConfig,
+    addr: Option<std::net::SocketAddr>,
+    cmd: Cmd,
+) -> anyhow::Result<ExitCode> {
+    let addr = addr.unwrap_or_else(|| client::connect_addr(config.server.bind, config.server.port));
+    let token = Some(config.server.access_token.as_str());
+    let timeout = Duration::from_millis(config.server.command_timeout_ms + 3000);
+    let request = match cmd {
+        Cmd::Status { json } => {
+            let a = client::request(addr, "GET", "/api/status", None, token, timeout)?;
+            let text = String::from_utf8_lossy(&a.body);
+            if a.status != 200 {
+                anyhow::bail!("status request answered {}: {text}", a.status);
+            }
+            if json {
+                println!("{text}");
+            } else {
+                let v: serde_json::Value =
+                    serde_json::from_str(&text).context("parsing the status document")?;
+                print_status(&v);
+            }
+            return Ok(ExitCode::SUCCESS);
+        }
+        Cmd::Aoi { x, y, z, radius } => CommandRequest::Aoi {
+            center: [x, y, z],
+            radius,
+        },
+        Cmd::Select { id } => CommandRequest::Select { segment: id },
+        Cmd::Execute { rank } => CommandRequest::Execute { rank },
+        Cmd::Abort => CommandRequest::Abort,
+        Cmd::Reset => CommandRequest::Reset,
+        Cmd::Run => unreachable!("handled by the caller"),
+    };
+    let body = serde_json::to_vec(&request)?;
+    let a = client::request(addr, "POST", "/api/command", Some(&body), token, timeout)?;
+    let text = String::from_utf8_lossy(&a.body);
+    match a.status {
+        200 | 409 => {
+            let reply: CommandReply =
+                serde_json::from_str(&text).with_context(|| format!("parsing the reply {text}"))?;
+            if reply.accepted {
+                println!(
+                    "accepted (command {}): {} — {}",
+                    reply.command_id, reply.phase, reply.message
+                );
+                Ok(ExitCode::SUCCESS)
+            } else {
+                eprintln!("refused: {}", reply.message);
+                Ok(ExitCode::from(2))
+            }
+        }
+        s => anyhow::bail!("the operator process answered {s}: {text}"),
+    }
+}
+
+fn print_status(v: &serde_json::Value) {
+    let p = &v["procedure"];
+    println!("phase:      {}", p["phase"].as_str().unwrap_or("?"));
+    println!("detail:     {}", p["detail"].as_str().unwrap_or(""));
+    if let Some(a) = p["aoi"].as_object() {
+        println!(
+            "area:       centre {} radius {} m",
+            a["center_m"], a["radius_m"]
+        );
+    }
+    println!(
+        "views:      {} of {} reached, unknown {:.0} %",
+        p["views_done"],
+        p["views_total"],
+        v["unknown_fraction"].as_f64().unwrap_or(1.0) * 100.0
+    );
+    let segs = v["segments"].as_array().cloned().unwrap_or_default();
+    let ids: Vec<String> = segs.iter().map(|s| s["id"].to_string()).collect();
+    println!("segments:   {} [{}]", segs.len(), ids.join(", "));
+    if !p["selected_segment"].is_null() {
+        println!("selected:   {}", p["selected_segment"]);
+    }
+    if let Some(c) = v["candidates"].as_object() {
+        let n = c["grasps"].as_array().map_or(0, Vec::len);
+        println!("candidates: {n} for segment {}", c["segment"]);
+    }
+    println!("processes:");
+    for h in v["health"].as_array().cloned().unwrap_or_default() {
+        println!(
+            "  {:<16} {:<9} {}",
+            h["name"].as_str().unwrap_or("?"),
+            h["state"].as_str().unwrap_or("?"),
+            h["detail"].as_str().unwrap_or("")
+        );
+    }
+}
+
+// ---- the pipeline process --------------------------------------------------------------------
+
+/// The latest heartbeat of one process.
+struct Health {
+    last: Option<(ProcessHealth, Instant)>,
+    sub: Subscriber<ProcessHealth>,
+}
+
+fn health_state_name(s: Result<HealthState, shared_types::UnknownEnumValue>) -> &'static str {
+    match s {
+        Ok(HealthState::Starting) => "starting",
+        Ok(HealthState::Running) => "running",
+        Ok(HealthState::Degraded) => "degraded",
+        Ok(HealthState::Faulted) => "faulted",
+        Ok(HealthState::Stopping) => "stopping",
+        Err(_) => "unknown",
+    }
+}
+
+fn quat(r: &UnitQuaternion<f64>) -> [f64; 4] {
+    [r.i, r.j, r.k, r.w]
+}
+
+fn iso(p: &shared_types::Pose) -> Isometry3<f64> {
+    let [x, y, z, w] = p.rotation_xyzw;
+    Isometry3::from_parts(
+        Translation3::from(Vector3::from(p.translation_m)),
+        UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(w, x, y, z)),
+    )
+}
+
+/// Answers mesh requests from the UI on a thread of its own (own iceoryx2 node), so that a
+/// slow or absent fusion never blocks the event loop.
+fn spawn_map_worker(
+    pipeline: &transport::PipelineConfig,
+    rx: Receiver<MapRequest>,
+    timeout: Duration,
+    max_triangles: usize,
+) -> anyhow::Result<()> {
+    let pipeline = pipeline.clone();
+    std::thread::Builder::new()
+        .name("map-client".into())
+        .spawn(move || {
+            let client = transport::create_node(&pipeline.pipeline, "operator_map_client")
+                .map_err(|e| e.to_string())
+                .and_then(|node| {
+                    MapClient::new(&node, &pipeline)
+                        .map(|c| (node, c))
+                        .map_err(|e| e.to_string())
+                });
+            let mut tris = Vec::new();
+            for req in rx {
+                let answer = match &client {
+                    Ok((_node, c)) => c
+                        .mesh(
+                            MeshRequest {
+                                segment_id: req.segment,
+                                flags: 0,
+                                reserved: [0; 2],
+                            },
+                            timeout,
+                            &mut tris,
+                        )
+                        .map(|h| {
+                            tris.truncate(max_triangles);
+                            api::encode_mesh(&tris, h.status, h.map_generation)
+                        })
+                        .map_err(|e| e.to_string()),
+                    Err(e) => Err(format!("fusion's mesh service could not be opened: {e}")),
+                };
+                let _ = req.reply.send(answer);
+            }
+        })?;
+    Ok(())
+}
+
+fn run(config: &OperatorConfig) -> anyhow::Result<()> {
+    let robot_path = &config.robot.config;
+    let (robot, robot_cfg) = robot_model::load_robot_config(robot_path, &[])
+        .with_context(|| format!("loading the robot config {}", robot_path.display()))?;
+    let collision = robot_cfg
+        .collision_model(&robot, robot_path, &Default::default())
+        .context("building the robot's collision model")?;
+    let world_from_base = config.robot.world_from_base.isometry();
+    let flange = robot_cfg.hand_eye.parent_link.clone();
+    let arm_joints: Vec<usize> = robot
+        .chain(&flange, None)
+        .context("the hand-eye parent link's chain")?
+        .q_indices()
+        .collect();
+    let mut q = robot_cfg
+        .home_configuration(&robot)
+        .context("the robot config's home configuration")?;
+    let mut q_measured = false;
+
+    let rt = Runtime::from_env("operator").context("joining the pipeline")?;
+    let pipeline = rt.config().config.clone();
+    let segments_sub = rt.subscriber::<SegmentTable>("segments")?;
+    let candidates_sub = rt.subscriber::<GraspCandidates>("grasp_candidates")?;
+    let joints_sub = rt.subscriber::<JointState>("joint_states")?;
+    let depth_sub = rt.subscriber::<DepthFrame>("depth")?;
+    let commands_pub = rt.publisher::<OperatorCommand>("operator_commands")?;
+    let state_pub = rt.publisher::<ProcedureState>("procedure_state")?;
+    let health_cfg = transport::config::health_topic_config();
+    let mut health: BTreeMap<String, Health> = BTreeMap::new();
+    for p in pipeline.processes.iter().filter(|p| p.name != rt.name()) {
+        let sub = transport::open_subscriber::<ProcessHealth>(
+            rt.node(),
+            &format!("health/{}", p.name),
+            &pipeline.health_service_name(&p.name),
+            &health_cfg,
+        )
+        .with_context(|| format!("subscribing to the health of {}", p.name))?;
+        health.insert(p.name.clone(), Health { last: None, sub });
+    }
+
+    let shared = Arc::new(Shared::default());
+    let (cmd_tx, cmd_rx) = mpsc::channel::<BackendRequest>();
+    let (map_tx, map_rx) = mpsc::channel::<MapRequest>();
+    spawn_map_worker(
+        &pipeline,
+        map_rx,
+        Duration::from_millis(config.map.mesh_timeout_ms),
+        config.map.max_triangles,
+    )?;
+    let mut executor = planner::PlannerExecutor::new(
+        &pipeline,
+        arm_joints,
+        Duration::from_millis(config.execution.plan_timeout_ms),
+        Duration::from_millis(config.execution.motion_margin_ms),
+        config.execution.goal_tolerance_rad,
+    )?;
+    let mut procedure = Procedure::new(config.aoi.limits());
+    let mut segments: Vec<SegmentInfo> = Vec::new();
+    let mut candidates: Option<Box<GraspCandidates>> = None;
+    let mut grid: Option<AreaGrid> = None;
+    let mut exploration: Option<Exploration> = None;
+    let mut next_command_id = 1u64;
+    let mut depth_info = [0u64; 3];
+    let ex = &config.exploration;
+    let fan = RayFan {
+        fov_rad: [ex.fov_deg[0].to_radians(), ex.fov_deg[1].to_radians()],
+        rays: ex.gain_rays,
+        max_range_m: ex.max_range_m,
+    };
+    let world = FrameId::truncating("world");
+    let silent_after =
+        Duration::from_millis((pipeline.pipeline.heartbeat_period_ms * 10).max(1000));
+    let state_period = Duration::from_secs_f64(1.0 / config.server.state_hz);
+    let depth_period = Duration::from_secs_f64(1.0 / config.server.depth_hz);
+    let (mut next_status, mut next_depth, mut next_state_pub) =
+        (Instant::now(), Instant::now(), Instant::now());
+    let mut last_published: Option<String> = None;
+
+    let handle = server::start(&config.server, shared.clone(), cmd_tx, map_tx)?;
+    tracing::info!(
+        addr = %handle.addr,
+        token = !config.server.access_token.is_empty(),
+        ui = %config.server.ui_dir.display(),
+        "operator UI at http://{}/",
+        handle.addr
+    );
+
+    let result = rt.run(
+        &[&segments_sub, &candidates_sub, &joints_sub, &depth_sub],
+        Some(Duration::from_millis(20)),
+        |rt, _wake| {
+            let now = Instant::now();
+            let mut events: Vec<Event> = Vec::new();
+            if let Some(s) = joints_sub.receive_latest()? {
+                q_measured |= robot_view::update_from_joint_state(&robot, s.payload(), &mut q) > 0;
+            }
+            if let Some(s) = segments_sub.receive_latest()? {
+                segments = s.payload().entries().to_vec();
+                events.push(Event::Segments(segments.iter().map(|s| s.id).collect()));
+            }
+            while let Some(s) = candidates_sub.receive()? {
+                let c: GraspCandidates = *s.payload();
+                events.push(Event::Candidates {
+                    segment_id: c.segment_id,
+                    count: c.ranked().len() as u32,
+                });
+                candidates = Some(Box::new(c));
+            }
+            if let Some(s) = depth_sub.receive_latest()? {
+                let f = s.payload();
+                if f.validate().is_ok() {
+                    depth_info = [f.width as u64, f.height as u64, f.header.stamp_ns];
+                    if procedure.phase() == Phase::Exploring
+                        && let Some(g) = grid.as_mut()
+                    {
+                        let i = f.intrinsics;
+                        g.integrate_depth(
+                            &DepthView {
+                                pixels: f.depth(),
+                                width: f.width as usize,
+                                height: f.height as usize,
+                                scale_m: f.depth_scale_m,
+                                intrinsics: [i.fx, i.fy, i.cx, i.cy],
+                                world_from_camera: iso(&f.world_from_camera),
+                            },
+                            ex.depth_stride,
+                            ex.max_range_m,
+                        );
+                    }
+                    if now >= next_depth && shared.clients() > 0 {
+                        next_depth = now + depth_period;
+                        shared.set_depth(api::encode_depth(
+                            f.depth(),
+                            f.width as usize,
+                            f.height as usize,
+                            f.depth_scale_m,
+                            f.header.stamp_ns,
+                            config.server.depth_max_width as usize,
+                        ));
+                    }
+                }
+            }
+            for h in health.values_mut() {
+                if let Some(s) = h.sub.receive_latest()? {
+                    h.last = Some((*s.payload(), now));
+                }
+            }
+            for e in events.drain(..) {
+                procedure.event(e);
+            }
+
+            // Commands from the UI and the command line.
+            while let Ok(BackendRequest { request, reply }) = cmd_rx.try_recv() {
+                let id = next_command_id;
+                next_command_id += 1;
+                let cmd = request.to_command(config.aoi.default_radius_m);
+                let answer = match procedure.command(id, cmd) {
+                    Ok(effects) => {
+                        tracing::info!(id, command = cmd.verb(), ?cmd, "command accepted");
+                        for effect in effects {
+                            match effect {
+                                Effect::Publish {
+                                    kind,
+                                    segment_id,
+                                    aoi,
+                                } => {
+                                    commands_pub.publish_with(|m| {
+                                        m.header.stamp_ns = shared_types::now_ns();
+                                        m.header.frame_id = world;
+                                        m.command_id = id;
+                                        m.kind = kind as u32;
+                                        m.segment_id = segment_id;
+                                        m.aoi_center_m = aoi.map_or([0.0; 3], |a| a.center_m);
+                                        m.aoi_radius_m = aoi.map_or(0.0, |a| a.radius_m);
+                                    })?;
+                                    if kind == OperatorCommandKind::Reset {
+                                        segments.clear();
+                                        candidates = None;
+                                        grid = None;
+                                    }
+                                }
+                                Effect::StartExploration(aoi) => {
+                                    let g = AreaGrid::new(&aoi, ex.grid_voxel_m);
+                                    let arm = ViewArm {
+                                        robot: &robot,
+                                        collision: &collision,
+                                        flange_link: &flange,
+                                        flange_from_camera: robot_cfg.flange_from_camera(),
+                                        world_from_base,
+                                        ik: robot_cfg.ik.options(),
+                                    };
+                                    let started = Instant::now();
+                                    match plan_views(&arm, &aoi, ex, &q) {
+                                        Ok(set) if !set.views.is_empty() => {
+                                            tracing::info!(
+                                                feasible = set.views.len(),
+                                                rejected = set.rejected.len(),
+                                                ms = started.elapsed().as_millis() as u64,
+                                                "view poses planned"
+                                            );
+                                            procedure.event(Event::ExplorationPlanned {
+                                                total: set.views.len() as u32,
+                                            });
+                                            exploration = Some(Exploration::new(
+                                                set.views,
+                                                &g,
+                                                fan,
+                                                ex.min_gain_fraction,
+                                                Duration::from_millis(ex.settle_ms),
+                                            ));
+                                        }
+                                        Ok(set) => {
+                                            let why = set
+                                                .rejected
+                                                .first()
+                                                .map_or("no view sampled".into(), |r| r.reason.clone());
+                                            procedure.event(Event::ExplorationFailed(format!(
+                                                "no feasible view pose ({why})"
+                                            )));
+                                        }
+                                        Err(e) => {
+                                            procedure.event(Event::ExplorationFailed(e.to_string()));
+                                        }
+                                    }
+                                    grid = Some(g);
+                                }
+                                Effect::StopMotion => {
+                                    executor.stop();
+                                    exploration = None;
+                                }
+                                Effect::StartExecution { segment_id, rank } => {
+                                    let c = candidates
+                                        .as_ref()
+                                        .filter(|c| c.segment_id == segment_id)
+                                        .and_then(|c| c.ranked().get(rank as usize).copied());
+                                    let started = match c {
+                                        Some(c) => executor
+                                            .start(MotionGoal::Grasp(Box::new(c)))
+                                            .map_err(|e| e.to_string()),
+                                        None => Err(format!("candidate {rank} is gone")),
+                                    };
+                                    if let Err(e) = started {
+                                        procedure.event(Event::ExecutionFailed(e));
+                                    }
+                                }
+                            }
+                        }
+                        CommandReply {
+                            accepted: true,
+                            command_id: id,
+                            phase: procedure.phase(),
+                            message: procedure.detail().to_string(),
+                        }
+                    }
+                    Err(refusal) => {
+                        tracing::warn!(id, %refusal, "command refused");
+                        CommandReply {
+                            accepted: false,
+                            command_id: id,
+                            phase: procedure.phase(),
+                            message: refusal.to_string(),
+                        }
+                    }
+                };
+                let _ = reply.send(answer);
+            }
+
+            // Motion.
+            let arm_q = q_measured.then_some(q.as_slice());
+            if procedure.phase() == Phase::Exploring
+                && let (Some(e), Some(g)) = (exploration.as_mut(), grid.as_mut())
+            {
+                for ev in e.step(now, g, &mut executor, arm_q) {
+                    procedure.event(ev);
+                }
+            }
+            if procedure.phase() == Phase::Executing {
+                match executor.poll(now, arm_q) {
+                    MotionStatus::Succeeded => {
+                        executor.stop();
+                        procedure.event(Event::ExecutionFinished);
+                    }
+                    MotionStatus::Failed(why) => {
+                        executor.stop();
+                        procedure.event(Event::ExecutionFailed(why));
+                    }
+                    _ => {}
+                }
+            }
+            if procedure.phase() != Phase::Exploring {
+                exploration = None;
+            }
+
+            // Publish the state on change and once a second.
+            let unknown = grid.as_ref().map_or(1.0, AreaGrid::unknown_fraction);
+            let snapshot = format!("{:?}", procedure.snapshot());
+            if last_published.as_deref() != Some(snapshot.as_str()) || now >= next_state_pub {
+                next_state_pub = now + Duration::from_secs(1);
+                state_pub.publish_with(|m| {
+                    procedure.fill_message(m, unknown);
+                    m.header.stamp_ns = shared_types::now_ns();
+                    m.header.frame_id = world;
+                })?;
+                if last_published.as_deref() != Some(snapshot.as_str()) {
+                    tracing::info!(phase = %procedure.phase(), detail = procedure.detail(), "procedure state");
+                }
+                last_published = Some(snapshot);
+                next_status = now; // the UI sees the change at once
+            }
+
+            if now >= next_status {
+                next_status = now + state_period;
+                let report = StatusReport {
+                    procedure: procedure.snapshot(),
+                    segments: segments
+                        .iter()
+                        .map(|s| SegmentJson {
+                            id: s.id,
+                            voxels: s.voxel_count,
+                            bbox_min: s.bbox_min_m,
+                            bbox_max: s.bbox_max_m,
+                            centroid: s.centroid_m,
+                            confidence: s.mean_confidence,
+                        })
+                        .collect(),
+                    candidates: candidates
+                        .as_ref()
+                        .filter(|c| Some(c.segment_id) == procedure.selected())
+                        .map(|c| CandidatesJson {
+                            segment: c.segment_id,
+                            sampled: c.sampled,
+                            rejected: [c.rejected_ik, c.rejected_collision, c.rejected_limits],
+                            grasps: c
+                                .ranked()
+                                .iter()
+                                .map(|g| {
+                                    let w = world_from_base * iso(&g.base_from_grasp);
+                                    let t = w.translation.vector;
+                                    let rot = world_from_base.rotation;
+                                    GraspJson {
+                                        rank: g.rank,
+                                        position: [t.x, t.y, t.z],
+                                        orientation: quat(&w.rotation),
+                                        approach: (rot * Vector3::from(g.approach)).into(),
+                                        closing: (rot * Vector3::from(g.closing)).into(),
+                                        width: g.width_m,
+                                        score: g.q_grasp,
+                                    }
+                                })
+                                .collect(),
+                        }),
+                    health: health
+                        .iter()
+                        .map(|(name, h)| match &h.last {
+                            Some((m, at)) => {
+                                let age = now.duration_since(*at);
+                                HealthJson {
+                                    name: name.clone(),
+                                    state: if age > silent_after {
+                                        "silent".into()
+                                    } else {
+                                        health_state_name(m.state()).into()
+                                    },
+                                    detail: m.detail.as_str().to_string(),
+                                    age_ms: Some(age.as_millis() as u64),
+                                    errors: m.error_count,
+                                    dropped: m.dropped_samples,
+                                }
+                            }
+                            None => HealthJson {
+                                name: name.clone(),
+                                state: "unknown".into(),
+                                detail: "no heartbeat seen".into(),
+                                age_ms: None,
+                                errors: 0,
+                                dropped: 0,
+                            },
+                        })
+                        .chain(std::iter::once(HealthJson {
+                            name: rt.name().to_string(),
+                            state: health_state_name(Ok(rt.state())).into(),
+                            detail: String::new(),
+                            age_ms: Some(0),
+                            errors: 0,
+                            dropped: 0,
+                        }))
+                        .collect(),
+                    robot: robot_view::link_shapes(&robot, &q, &world_from_base).unwrap_or_default(),
+                    views: exploration
+                        .as_ref()
+                        .map(|e| {
+                            e.views()
+                                .iter()
+                                .enumerate()
+                                .map(|(i, v)| ViewJson {
+                                    position: v.world_from_camera.translation.vector.into(),
+                                    orientation: quat(&v.world_from_camera.rotation),
+                                    visited: e.visited()[i],
+                                    current: e.current() == Some(i),
+                                })
+                                .collect()
+                        })
+                        .unwrap_or_default(),
+                    unknown_fraction: unknown,
+                    aoi_radius: [
+                        config.aoi.default_radius_m,
+                        config.aoi.min_radius_m,
+                        config.aoi.max_radius_m,
+                    ],
+                    depth: depth_info,
+                };
+                match serde_json::to_string(&report) {
+                    Ok(json) => shared.set_status(json),
+                    Err(e) => tracing::warn!(%e, "status not serialisable"),
+                }
+            }
+            Ok::<Flow, anyhow::Error>(Flow::Continue)
+        },
+    );
+    handle.shutdown();
+    result?;
+    tracing::info!("terminated in order");
+    Ok(())
+}

@@ -1,0 +1,483 @@
+//! The HTTP/1.1 + WebSocket server of the browser UI (tiny_http, tungstenite).
+//!
+//! The server knows nothing of iceoryx2: it answers from a [`Shared`] state the process
+//! updates (status JSON, latest encoded depth image) and forwards commands and mesh requests
+//! over channels ([`BackendRequest`], [`MapRequest`]) to whoever owns the pipeline ports. See
+//! [`crate::api`] for the routes. When `access_token` is set, every request needs it, as
+//! `Authorization: Bearer <token>` or `?token=<token>` (the browser's WebSocket cannot set
+//! headers); the config refuses a non-loopback bind address without one.
+
+use std::io::Read;
+use std::net::SocketAddr;
+use std::path::{Component, Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{self, Sender};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use tiny_http::{Header, Method, Request, Response, StatusCode};
+
+use crate::api::{self, CommandReply, CommandRequest, ErrorReply};
+use crate::config::ServerSection;
+
+/// A command for the procedure, with the channel for its answer.
+#[derive(Debug)]
+pub struct BackendRequest {
+    /// The command.
+    pub request: CommandRequest,
+    /// Where the answer goes.
+    pub reply: Sender<CommandReply>,
+}
+
+/// A mesh request for fusion's mesh service, with the channel for its answer (the
+/// [`api::encode_mesh`] bytes, or why not).
+#[derive(Debug)]
+pub struct MapRequest {
+    /// Segment (0: the area of interest).
+    pub segment: u32,
+    /// Where the answer goes.
+    pub reply: Sender<Result<Vec<u8>, String>>,
+}
+
+/// What the server serves from, updated by the process.
+#[derive(Debug, Default)]
+pub struct Shared {
+    status: Mutex<(u64, Arc<String>)>,
+    depth: Mutex<(u64, Option<Arc<Vec<u8>>>)>,
+    clients: AtomicUsize,
+    stop: AtomicBool,
+}
+
+impl Shared {
+    /// Replaces the status document (JSON of [`api::StatusReport`]).
+    pub fn set_status(&self, json: String) {
+        let mut s = self.status.lock().expect("status lock");
+        *s = (s.0 + 1, Arc::new(json));
+    }
+
+    /// The status document and its version.
+    pub fn status(&self) -> (u64, Arc<String>) {
+        self.status.lock().expect("status lock").clone()
+    }
+
+    /// Replaces the latest depth image ([`api::encode_depth`] bytes).
+    pub fn set_depth(&self, bytes: Vec<u8>) {
+        let mut d = self.depth.lock().expect("depth lock");
+        *d = (d.0 + 1, Some(Arc::new(bytes)));
+    }
+
+    fn depth(&self) -> (u64, Option<Arc<Vec<u8>>>) {
+        self.depth.lock().expect("depth lock").clone()
+    }
+
+    /// WebSocket clients connected now.
+    pub fn clients(&self) -> usize {
+        self.clients.load(Ordering::Relaxed)
+    }
+}
+
+/// The server could not start.
+#[derive(Debug, thiserror::Error)]
+#[error("cannot listen on {addr}: {message}")]
+pub struct ServerError {
+    /// The address.
+    pub addr: SocketAddr,
+    /// Why.
+    pub message: String,
+}
+
+/// A running server.
+pub struct ServerHandle {
+    /// The address it listens on (the actual port when the config said 0).
+    pub addr: SocketAddr,
+    server: Arc<tiny_http::Server>,
+    shared: Arc<Shared>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl core::fmt::Debug for ServerHandle {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("ServerHandle")
+            .field("addr", &self.addr)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ServerHandle {
+    /// Stops accepting, ends the WebSocket pushes and joins the worker threads.
+    pub fn shutdown(self) {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        self.server.unblock();
+        for t in self.threads {
+            let _ = t.join();
+        }
+    }
+}
+
+struct Ctx {
+    cfg: ServerSection,
+    shared: Arc<Shared>,
+    commands: Mutex<Sender<BackendRequest>>,
+    maps: Mutex<Sender<MapRequest>>,
+}
+
+/// Starts listening on `cfg.addr()` with `workers` request threads.
+pub fn start(
+    cfg: &ServerSection,
+    shared: Arc<Shared>,
+    commands: Sender<BackendRequest>,
+    maps: Sender<MapRequest>,
+) -> Result<ServerHandle, ServerError> {
+    let addr = cfg.addr();
+    let server = tiny_http::Server::http(addr).map_err(|e| ServerError {
+        addr,
+        message: e.to_string(),
+    })?;
+    let addr = server.server_addr().to_ip().unwrap_or(addr);
+    let server = Arc::new(server);
+    let ctx = Arc::new(Ctx {
+        cfg: cfg.clone(),
+        shared: shared.clone(),
+        commands: Mutex::new(commands),
+        maps: Mutex::new(maps),
+    });
+    let threads = (0..3)
+        .map(|i| {
+            let server = server.clone();
+            let ctx = ctx.clone();
+            std::thread::Builder::new()
+                .name(format!("http-{i}"))
+                .spawn(move || {
+                    while !ctx.shared.stop.load(Ordering::SeqCst) {
+                        match server.recv_timeout(Duration::from_millis(200)) {
+                            Ok(Some(req)) => handle(&ctx, req),
+                            Ok(None) => {}
+                            Err(e) => {
+                                tracing::warn!(%e, "accepting a request failed");
+                                std::thread::sleep(Duration::from_millis(50));
+                            }
+                        }
+                    }
+                })
+                .expect("spawn an HTTP thread")
+        })
+        .collect();
+    Ok(ServerHandle {
+        addr,
+        server,
+        shared,
+        threads,
+    })
+}
+
+/// Compares in time independent of where the strings differ.
+fn same_token(a: &str, b: &str) -> bool {
+    let (a, b) = (a.as_bytes(), b.as_bytes());
+    if a.len() != b.len() {
+        return false;
+    }
+    a.iter().zip(b).fold(0u8, |acc, (x, y)| acc | (x ^ y)) == 0
+}
+
+/// The value of `key` in a URL query string.
+pub fn query_param<'a>(query: &'a str, key: &str) -> Option<&'a str> {
+    query.split('&').find_map(|kv| {
+        let (k, v) = kv.split_once('=').unwrap_or((kv, ""));
+        (k == key).then_some(v)
+    })
+}
+
+/// Whether a request with these headers and query carries `expected` (always true when no
+/// token is configured).
+pub fn authorized(expected: &str, authorization: Option<&str>, query: &str) -> bool {
+    if expected.is_empty() {
+        return true;
+    }
+    if let Some(t) = authorization.and_then(|h| h.strip_prefix("Bearer "))
+        && same_token(t.trim(), expected)
+    {
+        return true;
+    }
+    query_param(query, "token").is_some_and(|t| same_token(t, expected))
+}
+
+/// The file under `root` for URL path `path` (`/` → `index.html`), refusing anything that
+/// leaves `root`.
+pub fn static_path(root: &Path, path: &str) -> Option<PathBuf> {
+    let rel = path.trim_start_matches('/');
+    let rel = if rel.is_empty() { "index.html" } else { rel };
+    let rel = Path::new(rel);
+    if !rel.components().all(|c| matches!(c, Component::Normal(_))) {
+        return None;
+    }
+    Some(root.join(rel))
+}
+
+/// Content type by file extension.
+pub fn content_type(path: &Path) -> &'static str {
+    match path.extension().and_then(|e| e.to_str()).unwrap_or("") {
+        "html" => "text/html; charset=utf-8",
+        "js" | "mjs" => "text/javascript; charset=utf-8",
+        "css" => "text/css; charset=utf-8",
+        "json" | "map" => "application/json",
+        "png" => "image/png",
+        "svg" => "image/svg+xml",
+        "ico" => "image/x-icon",
+        "wasm" => "application/wasm",
+        _ => "application/octet-stream",
+    }
+}
+
+fn header(name: &str, value: &str) -> Header {
+    Header::from_bytes(name.as_bytes(), value.as_bytes()).expect("valid header")
+}
+
+fn json_response(code: u16, body: &impl serde::Serialize) -> Response<std::io::Cursor<Vec<u8>>> {
+    let bytes = serde_json::to_vec(body).unwrap_or_else(|_| b"{}".to_vec());
+    Response::from_data(bytes)
+        .with_status_code(StatusCode(code))
+        .with_header(header("Content-Type", "application/json"))
+        .with_header(header("Cache-Control", "no-store"))
+}
+
+fn error(code: u16, message: impl Into<String>) -> Response<std::io::Cursor<Vec<u8>>> {
+    json_response(
+        code,
+        &ErrorReply {
+            error: message.into(),
+        },
+    )
+}
+
+fn header_value<'a>(req: &'a Request, name: &'static str) -> Option<&'a str> {
+    req.headers()
+        .iter()
+        .find(|h| h.field.equiv(name))
+        .map(|h| h.value.as_str())
+}
+
+const NOT_BUILT: &str = "<!doctype html><meta charset=utf-8><title>rescue-grasp operator</title>\
+<h1>The operator UI is not built</h1><p>Run <code>processes/operator/ui/build.sh</code> \
+(npm ci + esbuild), then reload. The JSON API works without it: <a href=/api/status>/api/status</a>.</p>";
+
+fn handle(ctx: &Ctx, mut req: Request) {
+    let url = req.url().to_string();
+    let (path, query) = url.split_once('?').unwrap_or((&url, ""));
+    let path = path.to_string();
+    let query = query.to_string();
+    if !authorized(
+        &ctx.cfg.access_token,
+        header_value(&req, "Authorization"),
+        &query,
+    ) {
+        tracing::warn!(remote = ?req.remote_addr(), path, "request without a valid token");
+        let _ = req.respond(error(401, "missing or wrong access token"));
+        return;
+    }
+    let method = req.method().clone();
+    let response = match (method, path.as_str()) {
+        (Method::Get, "/api/status") => {
+            let (_, json) = ctx.shared.status();
+            Response::from_data(json.as_bytes().to_vec())
+                .with_header(header("Content-Type", "application/json"))
+                .with_header(header("Cache-Control", "no-store"))
+        }
+        (Method::Post, "/api/command") => command(ctx, &mut req),
+        (Method::Get, "/api/mesh") => mesh(ctx, &query),
+        (Method::Get, "/api/ws") => {
+            websocket(ctx, req);
+            return;
+        }
+        (_, "/api/status" | "/api/command" | "/api/mesh" | "/api/ws") => error(
+            405,
+            format!("method {} not allowed on {path}", req.method()),
+        ),
+        (Method::Get, _) if path.starts_with("/api/") => error(404, format!("no route {path}")),
+        (Method::Get, _) => static_file(ctx, &path),
+        (m, _) => error(405, format!("method {m} not allowed on {path}")),
+    };
+    let _ = req.respond(response);
+}
+
+fn static_file(ctx: &Ctx, path: &str) -> Response<std::io::Cursor<Vec<u8>>> {
+    let root = &ctx.cfg.ui_dir;
+    if !root.join("index.html").is_file() {
+        return Response::from_data(NOT_BUILT.as_bytes().to_vec())
+            .with_status_code(StatusCode(503))
+            .with_header(header("Content-Type", "text/html; charset=utf-8"));
+    }
+    let Some(file) = static_path(root, path) else {
+        return error(404, format!("no file {path}"));
+    };
+    match std::fs::read(&file) {
+        Ok(bytes) => {
+            Response::from_data(bytes).with_header(header("Content-Type", content_type(&file)))
+        }
+        Err(_) => error(404, format!("no file {path}")),
+    }
+}
+
+fn command(ctx: &Ctx, req: &mut Request) -> Response<std::io::Cursor<Vec<u8>>> {
+    let mut body = Vec::new();
+    let limit = api::MAX_COMMAND_BYTES as u64 + 1;
+    if let Err(e) = req.as_reader().take(limit).read_to_end(&mut body) {
+        return error(400, format!("reading the body: {e}"));
+    }
+    let request = match api::parse_command(&body) {
+        Ok(r) => r,
+        Err(e) => return error(400, e.to_string()),
+    };
+    let (tx, rx) = mpsc::channel();
+    let sent = ctx
+        .commands
+        .lock()
+        .expect("commands lock")
+        .send(BackendRequest { request, reply: tx });
+    if sent.is_err() {
+        return error(503, "the procedure is not running");
+    }
+    match rx.recv_timeout(Duration::from_millis(ctx.cfg.command_timeout_ms)) {
+        Ok(reply) => json_response(if reply.accepted { 200 } else { 409 }, &reply),
+        Err(_) => error(503, "the procedure did not answer in time"),
+    }
+}
+
+fn mesh(ctx: &Ctx, query: &str) -> Response<std::io::Cursor<Vec<u8>>> {
+    let segment = match query_param(query, "segment").map(str::parse::<u32>) {
+        None => 0,
+        Some(Ok(s)) => s,
+        Some(Err(_)) => return error(400, "segment must be a non-negative integer"),
+    };
+    let (tx, rx) = mpsc::channel();
+    if ctx
+        .maps
+        .lock()
+        .expect("maps lock")
+        .send(MapRequest { segment, reply: tx })
+        .is_err()
+    {
+        return error(503, "the map client is not running");
+    }
+    match rx.recv_timeout(Duration::from_secs(30)) {
+        Ok(Ok(bytes)) => Response::from_data(bytes)
+            .with_header(header("Content-Type", "application/octet-stream"))
+            .with_header(header("Cache-Control", "no-store")),
+        Ok(Err(e)) => error(502, e),
+        Err(_) => error(504, "no mesh in time"),
+    }
+}
+
+fn websocket(ctx: &Ctx, req: Request) {
+    let key = header_value(&req, "Sec-WebSocket-Key").map(str::to_string);
+    let upgrade =
+        header_value(&req, "Upgrade").is_some_and(|u| u.eq_ignore_ascii_case("websocket"));
+    let Some(key) = key.filter(|_| upgrade) else {
+        let _ = req.respond(error(400, "expected a WebSocket upgrade request"));
+        return;
+    };
+    if ctx.shared.clients.fetch_add(1, Ordering::SeqCst) >= ctx.cfg.max_clients {
+        ctx.shared.clients.fetch_sub(1, Ordering::SeqCst);
+        let _ = req.respond(error(503, "too many UI clients"));
+        return;
+    }
+    let accept = tungstenite::handshake::derive_accept_key(key.as_bytes());
+    let response =
+        Response::empty(StatusCode(101)).with_header(header("Sec-WebSocket-Accept", &accept));
+    let stream = req.upgrade("websocket", response);
+    let shared = ctx.shared.clone();
+    let state_period = Duration::from_secs_f64(1.0 / ctx.cfg.state_hz);
+    let depth_period = Duration::from_secs_f64(1.0 / ctx.cfg.depth_hz);
+    let spawned = std::thread::Builder::new()
+        .name("ws".into())
+        .spawn(move || {
+            let mut ws = tungstenite::WebSocket::from_raw_socket(
+                stream,
+                tungstenite::protocol::Role::Server,
+                None,
+            );
+            let (mut sent_status, mut sent_depth) = (0u64, 0u64);
+            let (mut next_status, mut next_depth) = (Instant::now(), Instant::now());
+            let mut keepalive = Instant::now() + Duration::from_secs(1);
+            let result: Result<(), tungstenite::Error> = (|| {
+                while !shared.stop.load(Ordering::SeqCst) {
+                    let now = Instant::now();
+                    if now >= next_status {
+                        next_status = now + state_period;
+                        let (v, json) = shared.status();
+                        if v != sent_status || now >= keepalive {
+                            sent_status = v;
+                            keepalive = now + Duration::from_secs(1);
+                            ws.send(tungstenite::Message::text(json.as_str()))?;
+                        }
+                    }
+                    if now >= next_depth {
+                        next_depth = now + depth_period;
+                        if let (v, Some(bytes)) = shared.depth()
+                            && v != sent_depth
+                        {
+                            sent_depth = v;
+                            ws.send(tungstenite::Message::binary(bytes.as_slice().to_vec()))?;
+                        }
+                    }
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                let _ = ws.close(None);
+                let _ = ws.flush();
+                Ok(())
+            })();
+            if let Err(e) = result {
+                tracing::debug!(%e, "UI client left");
+            }
+            shared.clients.fetch_sub(1, Ordering::SeqCst);
+        });
+    if spawned.is_err() {
+        ctx.shared.clients.fetch_sub(1, Ordering::SeqCst);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn token_rules() {
+        assert!(authorized("", None, ""));
+        let t = "0123456789abcdef";
+        assert!(!authorized(t, None, ""));
+        assert!(authorized(t, Some("Bearer 0123456789abcdef"), ""));
+        assert!(!authorized(t, Some("Bearer 0123456789abcdeX"), ""));
+        assert!(!authorized(t, Some("Basic 0123456789abcdef"), ""));
+        assert!(authorized(t, None, "segment=3&token=0123456789abcdef"));
+        assert!(!authorized(t, None, "token=0123456789abcde"));
+        assert!(!authorized(t, None, "token="));
+    }
+
+    #[test]
+    fn static_paths_stay_inside_the_root() {
+        let root = Path::new("/srv/ui");
+        assert_eq!(static_path(root, "/").unwrap(), root.join("index.html"));
+        assert_eq!(
+            static_path(root, "/assets/app.js").unwrap(),
+            root.join("assets/app.js")
+        );
+        assert!(static_path(root, "/../etc/passwd").is_none());
+        assert!(static_path(root, "/a/../../x").is_none());
+        assert!(
+            static_path(root, "//etc/passwd").is_none()
+                || static_path(root, "//etc/passwd").unwrap().starts_with(root)
+        );
+        assert_eq!(
+            content_type(Path::new("a.js")),
+            "text/javascript; charset=utf-8"
+        );
+        assert_eq!(content_type(Path::new("a.bin")), "application/octet-stream");
+    }
+
+    #[test]
+    fn query_params() {
+        assert_eq!(query_param("a=1&segment=7", "segment"), Some("7"));
+        assert_eq!(query_param("segment", "segment"), Some(""));
+        assert_eq!(query_param("", "segment"), None);
+    }
+}
