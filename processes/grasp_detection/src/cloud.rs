@@ -132,8 +132,14 @@ impl Grid {
     /// points within `radius` of `q`; stops when it returns `true`.
     #[inline]
     fn runs(&self, q: &Point3<f64>, radius: f64, mut visit: impl FnMut(&[u32]) -> bool) {
-        let lo = Self::key(&Point3::new(q.x - radius, q.y - radius, q.z - radius), self.cell);
-        let hi = Self::key(&Point3::new(q.x + radius, q.y + radius, q.z + radius), self.cell);
+        let lo = Self::key(
+            &Point3::new(q.x - radius, q.y - radius, q.z - radius),
+            self.cell,
+        );
+        let hi = Self::key(
+            &Point3::new(q.x + radius, q.y + radius, q.z + radius),
+            self.cell,
+        );
         let clamp = |v: i64, d: usize| (v - self.origin[d]).clamp(0, self.dims[d] - 1);
         if (0..3).any(|d| hi[d] < self.origin[d] || lo[d] > self.origin[d] + self.dims[d] - 1) {
             return;

@@ -203,11 +203,8 @@ fn plans_over_the_service_publish_executed_trajectories_and_refuse_bad_goals() {
         },
     );
     assert_eq!(h.status, STATUS_OK, "{}", h.message.as_str());
-    for j in 0..dof {
-        assert!(
-            (points[0].position[j] - goal[j]).abs() < 1e-6,
-            "start joint {j}"
-        );
+    for (j, g) in goal.iter().enumerate() {
+        assert!((points[0].position[j] - g).abs() < 1e-6, "start joint {j}");
     }
     assert!(
         trajectories.receive().unwrap().is_none(),
