@@ -15,6 +15,7 @@
 
 pub mod control;
 pub mod launch;
+pub mod notify;
 pub mod reaper;
 pub mod restart;
 
@@ -252,6 +253,8 @@ pub fn run(opts: RunOptions) -> Result<(), SupervisorError> {
     };
     drop(tx);
 
+    let mut systemd = notify::Notifier::from_env();
+    let mut stopping_sent = false;
     loop {
         match rx.recv_timeout(tick) {
             Ok(ev) => sup.handle(ev),
@@ -263,6 +266,17 @@ pub fn run(opts: RunOptions) -> Result<(), SupervisorError> {
         }
         sup.poll_heartbeats();
         sup.check_deadlines();
+        if let Some(n) = systemd.as_mut() {
+            n.tick(Instant::now());
+            let enabled = sup.procs.iter().filter(|m| m.spec.enabled);
+            if !n.is_ready() && enabled.clone().all(|m| m.state == State::Running) {
+                n.ready(&format!("{} processes running", enabled.count()));
+            }
+            if sup.shutting_down && !stopping_sent {
+                n.stopping();
+                stopping_sent = true;
+            }
+        }
         if !sup.shutting_down {
             sup.start_ready();
         } else if sup.procs.iter().all(|m| m.pid.is_none()) {
