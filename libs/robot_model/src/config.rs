@@ -47,6 +47,27 @@ impl PoseSpec {
     }
 }
 
+/// Which robot a process works with and where it stands: the `[robot]` section of the
+/// process configs (grasp detection, operator, ...).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotPlacement {
+    /// Robot config (URDF, SRDF, hand-eye, TCP, IK), relative to the working directory.
+    pub config: PathBuf,
+    /// The robot base in the map's world frame (must match camera ingest's, i.e. the scene's
+    /// `world_from_base` in simulation).
+    pub world_from_base: PoseSpec,
+}
+
+impl Default for RobotPlacement {
+    fn default() -> Self {
+        Self {
+            config: PathBuf::from("config/robots/rescue_arm.toml"),
+            world_from_base: PoseSpec::default(),
+        }
+    }
+}
+
 /// A rigid transform `parent_from_child` as written in the file.
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]

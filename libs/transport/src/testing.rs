@@ -132,3 +132,35 @@ pub fn workspace_binary(name: &str, package: &str) -> PathBuf {
     );
     path
 }
+
+/// A child process of a test, killed (and reaped) when dropped unless it has exited: a failing
+/// test never leaves a process behind.
+#[derive(Debug)]
+pub struct ChildGuard(pub std::process::Child);
+
+impl Drop for ChildGuard {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
+impl TestPipeline {
+    /// Starts `exe args` as process `name` of this pipeline (its environment names the
+    /// pipeline file, the process name and start count 1), in `workdir`, stdout discarded.
+    pub fn spawn(&self, name: &str, exe: &Path, args: &[&str], workdir: &Path) -> ChildGuard {
+        let child = std::process::Command::new(exe)
+            .args(args)
+            .current_dir(workdir)
+            .env(crate::ENV_PIPELINE_CONFIG, &self.config_path)
+            .env(crate::ENV_PROCESS_NAME, name)
+            .env(crate::ENV_START_COUNT, "1")
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn {}: {e}", exe.display()));
+        ChildGuard(child)
+    }
+}

@@ -3,7 +3,6 @@
 
 use std::path::{Path, PathBuf};
 
-use robot_model::config::PoseSpec;
 use serde::Deserialize;
 
 use crate::hand::{DetectParams, HandGeometry};
@@ -31,24 +30,7 @@ pub struct GraspConfig {
 }
 
 /// `[robot]`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RobotSection {
-    /// Robot config (URDF, SRDF, TCP, IK), relative to the working directory.
-    pub config: PathBuf,
-    /// The robot base in the map's world frame (must match camera ingest's, i.e. the scene's
-    /// `world_from_base` in simulation).
-    pub world_from_base: PoseSpec,
-}
-
-impl Default for RobotSection {
-    fn default() -> Self {
-        Self {
-            config: PathBuf::from("config/robots/rescue_arm.toml"),
-            world_from_base: PoseSpec::default(),
-        }
-    }
-}
+pub type RobotSection = robot_model::config::RobotPlacement;
 
 /// `[process]`.
 #[derive(Debug, Clone, PartialEq, Deserialize)]

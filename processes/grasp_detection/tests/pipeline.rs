@@ -8,7 +8,6 @@
 //! segment yields an empty answer instead of a crash.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use camera_ingest::{CameraModel, NoiseConfig, Scene, SensorConfig, SimCamera, look_at};
@@ -46,33 +45,6 @@ subscriber_buffer = 4
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-/// A child process, killed if the test ends before it.
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
-}
-
-fn spawn(pipeline: &TestPipeline, name: &str, exe: &Path, args: &[&str]) -> Guard {
-    Guard(
-        Command::new(exe)
-            .args(args)
-            .current_dir(repo())
-            .env(transport::ENV_PIPELINE_CONFIG, &pipeline.config_path)
-            .env(transport::ENV_PROCESS_NAME, name)
-            .env(transport::ENV_START_COUNT, "1")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .spawn()
-            .unwrap_or_else(|e| panic!("spawn {}: {e}", exe.display())),
-    )
 }
 
 fn half(k: &CameraIntrinsics) -> CameraIntrinsics {
@@ -140,11 +112,11 @@ fn selected_segment_gets_ranked_valid_grasps_on_the_object() {
     )
     .unwrap();
     let fusion_exe = transport::testing::workspace_binary("fusion", "fusion");
-    let _fusion = spawn(
-        &pipeline,
+    let _fusion = pipeline.spawn(
         "fusion",
         &fusion_exe,
         &["--config", fusion_cfg.to_str().unwrap(), "run"],
+        &repo(),
     );
     // The shipped config, with fewer samples and no validation time budget: a debug build on
     // a loaded machine is 50x slower than the release build the budget is made for.
@@ -163,11 +135,11 @@ fn selected_segment_gets_ranked_valid_grasps_on_the_object() {
     validation.insert("budget_ms".into(), 600_000.into());
     cfg.insert("validation".into(), validation.into());
     std::fs::write(&grasp_cfg, toml::to_string(&cfg).unwrap()).unwrap();
-    let _grasp = spawn(
-        &pipeline,
+    let _grasp = pipeline.spawn(
         "grasp_detection",
         Path::new(env!("CARGO_BIN_EXE_grasp_detection")),
         &["--config", grasp_cfg.to_str().unwrap(), "run"],
+        &repo(),
     );
     let rt = Runtime::new(pipeline.load(), "feeder").unwrap();
     let f = Feeder {

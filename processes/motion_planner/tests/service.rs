@@ -3,7 +3,6 @@
 //! `joint_states` when the request does not carry one.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use motion_planner::setup::build_planner;
@@ -33,17 +32,6 @@ subscriber_buffer = 16
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-struct Guard(Child);
-
-impl Drop for Guard {
-    fn drop(&mut self) {
-        if self.0.try_wait().ok().flatten().is_none() {
-            let _ = self.0.kill();
-            let _ = self.0.wait();
-        }
-    }
 }
 
 fn request(start: Option<&[f64]>, goal: &[f64], flags: u32, id: u64) -> PlanRequest {
@@ -88,17 +76,11 @@ fn plans_over_the_service_publish_executed_trajectories_and_refuse_bad_goals() {
     let home = setup.home.clone();
     let dof = home.len() - 1;
 
-    let _planner = Guard(
-        Command::new(env!("CARGO_BIN_EXE_motion_planner"))
-            .args(["--config", cfg_path.to_str().unwrap(), "run"])
-            .current_dir(root())
-            .env(transport::ENV_PIPELINE_CONFIG, &pipeline.config_path)
-            .env(transport::ENV_PROCESS_NAME, "motion_planner")
-            .env(transport::ENV_START_COUNT, "1")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .spawn()
-            .unwrap(),
+    let _planner = pipeline.spawn(
+        "motion_planner",
+        Path::new(env!("CARGO_BIN_EXE_motion_planner")),
+        &["--config", cfg_path.to_str().unwrap(), "run"],
+        &root(),
     );
     let rt = Runtime::new(pipeline.load(), "client").unwrap();
     let trajectories = rt.subscriber::<JointTrajectory>("trajectory").unwrap();

@@ -5,7 +5,6 @@
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::path::{Path, PathBuf};
 
-use robot_model::config::PoseSpec;
 use serde::Deserialize;
 use transport::ConfigError;
 
@@ -84,23 +83,7 @@ impl ServerSection {
 }
 
 /// `[robot]`.
-#[derive(Debug, Clone, PartialEq, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct RobotSection {
-    /// Robot config (URDF, SRDF, hand-eye, TCP, IK), relative to the working directory.
-    pub config: PathBuf,
-    /// The robot base in the map's world frame.
-    pub world_from_base: PoseSpec,
-}
-
-impl Default for RobotSection {
-    fn default() -> Self {
-        Self {
-            config: PathBuf::from("config/robots/rescue_arm.toml"),
-            world_from_base: PoseSpec::default(),
-        }
-    }
-}
+pub type RobotSection = robot_model::config::RobotPlacement;
 
 /// `[aoi]`.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
