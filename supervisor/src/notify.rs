@@ -130,10 +130,14 @@ mod tests {
         let _ = std::fs::remove_file(&path);
         let server = UnixDatagram::bind(&path).unwrap();
         server.set_nonblocking(true).unwrap();
-        let mut n = Notifier::connect(path.to_str().unwrap(), Some(Duration::from_secs(4))).unwrap();
+        let mut n =
+            Notifier::connect(path.to_str().unwrap(), Some(Duration::from_secs(4))).unwrap();
         n.ready("9 processes running");
         n.ready("again");
-        assert_eq!(recv(&server).as_deref(), Some("READY=1\nSTATUS=9 processes running"));
+        assert_eq!(
+            recv(&server).as_deref(),
+            Some("READY=1\nSTATUS=9 processes running")
+        );
         assert_eq!(recv(&server), None, "READY is sent once");
         let t0 = Instant::now();
         n.tick(t0);
