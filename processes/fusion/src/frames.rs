@@ -319,6 +319,21 @@ fn png_size(path: &Path) -> Result<(usize, usize), FramesError> {
     if info.width == 0 || info.height == 0 {
         return Err(invalid(path, "empty image"));
     }
+    // Bounds the decode buffer `read_png16` allocates from the header (fuzzing: a
+    // 60000x60000 header of a 100-byte file asked for 7.2 GB).
+    let (max_w, max_h) = (
+        shared_types::MAX_DEPTH_WIDTH,
+        shared_types::MAX_DEPTH_HEIGHT,
+    );
+    if info.width as usize > max_w || info.height as usize > max_h {
+        return Err(invalid(
+            path,
+            format!(
+                "image is {}x{}, larger than a depth frame ({max_w}x{max_h})",
+                info.width, info.height
+            ),
+        ));
+    }
     Ok((info.width as usize, info.height as usize))
 }
 
@@ -507,5 +522,75 @@ mod tests {
             Err(FramesError::NoFrames { .. })
         ));
         let _ = std::fs::remove_dir_all(&empty);
+    }
+
+    /// A valid PNG header of a 16-bit greyscale image of `w`x`h` with almost no pixel data
+    /// (the fuzz regression input: the header alone asks for gigabytes).
+    fn huge_header_png(w: u32, h: u32) -> Vec<u8> {
+        fn chunk(out: &mut Vec<u8>, ty: &[u8], body: &[u8]) {
+            out.extend_from_slice(&(body.len() as u32).to_be_bytes());
+            let start = out.len();
+            out.extend_from_slice(ty);
+            out.extend_from_slice(body);
+            let crc = crc32(&out[start..]);
+            out.extend_from_slice(&crc.to_be_bytes());
+        }
+        fn crc32(bytes: &[u8]) -> u32 {
+            let mut c = !0u32;
+            for &b in bytes {
+                c ^= u32::from(b);
+                for _ in 0..8 {
+                    c = if c & 1 != 0 {
+                        0xEDB8_8320 ^ (c >> 1)
+                    } else {
+                        c >> 1
+                    };
+                }
+            }
+            !c
+        }
+        let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
+        let mut ihdr = Vec::new();
+        ihdr.extend_from_slice(&w.to_be_bytes());
+        ihdr.extend_from_slice(&h.to_be_bytes());
+        ihdr.extend_from_slice(&[16, 0, 0, 0, 0]);
+        chunk(&mut out, b"IHDR", &ihdr);
+        // zlib stream of 64 zero bytes.
+        chunk(
+            &mut out,
+            b"IDAT",
+            &[
+                0x78, 0x9c, 0x63, 0x60, 0xa0, 0x0c, 0x00, 0x00, 0x00, 0x40, 0x00, 0x01,
+            ],
+        );
+        chunk(&mut out, b"IEND", &[]);
+        out
+    }
+
+    #[test]
+    fn fuzz_huge_png_header_is_rejected_before_allocating() {
+        let dir = temp_dir("huge");
+        write_intrinsics(
+            &dir,
+            &Pinhole {
+                fx: 525.0,
+                fy: 525.0,
+                cx: 2.0,
+                cy: 2.0,
+            },
+        )
+        .unwrap();
+        write_frame(&dir, 0, 4, 4, &[1000; 16], &Rigid::IDENTITY).unwrap();
+        std::fs::write(
+            dir.join("frame-000000.depth.png"),
+            huge_header_png(60_000, 60_000),
+        )
+        .unwrap();
+        let e = FrameFolder::open(&dir).unwrap_err().to_string();
+        assert!(
+            e.contains("60000x60000") && e.contains("larger than"),
+            "{e}"
+        );
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -357,7 +357,10 @@ fn decode(b: &[u8], f: &Field) -> f64 {
 
 fn parse_ascii(body: &[u8], total: usize, stride: usize) -> Result<Vec<f64>, String> {
     let text = std::str::from_utf8(body).map_err(|_| "ascii data is not text".to_string())?;
-    let mut v = Vec::with_capacity(total * stride);
+    // Reserve no more than the text can hold (a value takes at least a character and a
+    // separator): the header alone must not make us allocate (fuzzing found WIDTH x COUNT
+    // asking for terabytes).
+    let mut v = Vec::with_capacity(total.saturating_mul(stride).min(body.len() / 2 + 1));
     let mut lines = text.lines().filter(|l| !l.trim().is_empty());
     for p in 0..total {
         let line = lines
@@ -383,9 +386,20 @@ fn parse_ascii(body: &[u8], total: usize, stride: usize) -> Result<Vec<f64>, Str
     Ok(v)
 }
 
+/// The largest ratio of output to input bytes of an LZF stream.
+const LZF_MAX_EXPANSION: usize = 88;
+
 /// LZF decompression (the format PCL's binary_compressed uses). `expected` is the exact output
 /// size; any inconsistency is an error.
 pub fn lzf_decompress(input: &[u8], expected: usize) -> Result<Vec<u8>, String> {
+    // No LZF stream expands more than 88 times (a 3-byte back reference copies at most 264
+    // bytes): a larger claimed size is an error, not an allocation.
+    if expected > input.len().saturating_mul(LZF_MAX_EXPANSION) {
+        return Err(format!(
+            "LZF data of {} bytes cannot unpack to the {expected} bytes the header says",
+            input.len()
+        ));
+    }
     let mut out = Vec::with_capacity(expected);
     let mut i = 0;
     while i < input.len() {
@@ -520,5 +534,34 @@ mod tests {
             let e = parse_pcd(text).unwrap_err();
             assert!(e.contains(msg), "{e:?} should mention {msg:?}");
         }
+    }
+
+    /// Fuzz regression: a header of 50M points with COUNT 4096 made the ASCII reader reserve
+    /// 4.9 TB up front (allocation failure, abort) before reading a single value.
+    #[test]
+    fn fuzz_ascii_header_does_not_reserve_terabytes() {
+        let text = b"FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 4096 4096 4096\nWIDTH 50000000\nDATA ascii\n1 2 3\n";
+        let e = parse_pcd(text).unwrap_err();
+        assert!(e.contains("point 0 has 3 values"), "{e}");
+    }
+
+    /// Fuzz regression: binary_compressed sizes up to 4 GiB were reserved before the stream
+    /// was checked; a stream cannot expand more than 88 times.
+    #[test]
+    fn fuzz_lzf_claimed_size_is_bounded_by_the_input() {
+        let e = lzf_decompress(&[0, 7], 1 << 31).unwrap_err();
+        assert!(e.contains("cannot unpack"), "{e}");
+        let mut b =
+            b"FIELDS x\nSIZE 8\nTYPE F\nCOUNT 4096\nWIDTH 65536\nDATA binary_compressed\n".to_vec();
+        b.extend_from_slice(&2u32.to_le_bytes());
+        b.extend_from_slice(&(1u32 << 31).to_le_bytes());
+        b.extend_from_slice(&[0, 7]);
+        let e = parse_pcd(&b).unwrap_err();
+        assert!(e.contains("cannot unpack"), "{e}");
+        // The largest expansion a real stream has still decodes.
+        assert_eq!(
+            lzf_decompress(&[0, 7, 0xE0, 255, 0], 265).unwrap(),
+            vec![7; 265]
+        );
     }
 }

@@ -21,6 +21,9 @@ pub struct ScanEnd {
 }
 
 const MAGIC: &[u8] = b"\x89MCAP0\r\n";
+/// Largest uncompressed chunk accepted (the recorder writes 4 MiB chunks; other writers a few
+/// MiB): a chunk is decompressed as a unit, so its size bounds what one chunk may allocate.
+const MAX_CHUNK_UNCOMPRESSED_BYTES: u64 = 256 << 20;
 const OP_CHUNK: u8 = 0x06;
 const OP_FOOTER: u8 = 0x02;
 
@@ -74,14 +77,19 @@ pub fn scan(buf: &[u8], mut visit: impl FnMut(usize, &Record<'_>) -> ControlFlow
         };
         if op == OP_CHUNK {
             // Decode the whole chunk first, so that a damaged chunk is rejected as a unit.
-            let Record::Chunk { header, data } = &record else {
+            let Record::Chunk { header, .. } = &record else {
                 unreachable!("opcode 0x06 is a chunk")
             };
-            let inner = match mcap::read::ChunkReader::new(header.clone(), data) {
-                Ok(reader) => reader.collect::<Result<Vec<_>, _>>(),
-                Err(e) => Err(e),
-            };
-            let inner = match inner {
+            if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED_BYTES {
+                return stop(
+                    pos,
+                    format!(
+                        "chunk at byte {pos} claims {} uncompressed bytes, more than the {MAX_CHUNK_UNCOMPRESSED_BYTES} a chunk may hold",
+                        header.uncompressed_size
+                    ),
+                );
+            }
+            let inner = match chunk_records(&buf[pos..body_start + len as usize], header) {
                 Ok(v) => v,
                 Err(e) => {
                     return stop(pos, format!("chunk at byte {pos} does not decompress: {e}"));
@@ -121,4 +129,43 @@ pub fn scan(buf: &[u8], mut visit: impl FnMut(usize, &Record<'_>) -> ControlFlow
             };
         }
     }
+}
+
+/// The records inside one chunk record (`record`: opcode, length and body, as in the file).
+///
+/// `mcap::read::ChunkReader` bounds neither a record length inside a compressed chunk nor the
+/// buffer it reserves for it (fuzzing: a 96-byte file asked for 1 TiB and aborted), so the
+/// chunk is read with the crate's sans-io reader, whose record length limit is the chunk's
+/// declared size: no record of a valid chunk is larger.
+fn chunk_records(
+    record: &[u8],
+    header: &mcap::records::ChunkHeader,
+) -> Result<Vec<Record<'static>>, mcap::McapError> {
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let limit = usize::try_from(header.uncompressed_size)
+        .unwrap_or(usize::MAX)
+        .max(record.len());
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_skip_start_magic(true)
+            .with_skip_end_magic(true)
+            .with_validate_chunk_crcs(true)
+            .with_record_length_limit(limit),
+    );
+    let mut rest = record;
+    let mut out = Vec::new();
+    while let Some(event) = reader.next_event() {
+        match event? {
+            LinearReadEvent::ReadRequest(need) => {
+                let n = need.min(rest.len());
+                reader.insert(n).copy_from_slice(&rest[..n]);
+                reader.notify_read(n);
+                rest = &rest[n..];
+            }
+            LinearReadEvent::Record { data, opcode } => {
+                out.push(mcap::parse_record(opcode, data)?.into_owned());
+            }
+        }
+    }
+    Ok(out)
 }
