@@ -320,7 +320,7 @@ fn png_size(path: &Path) -> Result<(usize, usize), FramesError> {
         return Err(invalid(path, "empty image"));
     }
     // Bounds the decode buffer `read_png16` allocates from the header (fuzzing: a
-    // 60000x60000 header of a 100-byte file asked for 7.2 GB).
+    // 60000x60000 header of a 69-byte file asked for 7.2 GB).
     let (max_w, max_h) = (
         shared_types::MAX_DEPTH_WIDTH,
         shared_types::MAX_DEPTH_HEIGHT,

@@ -66,6 +66,12 @@ pub fn scan(buf: &[u8], mut visit: impl FnMut(usize, &Record<'_>) -> ControlFlow
             );
         }
         let body = &buf[body_start..body_start + len as usize];
+        if let Err(e) = check_lengths(op, body) {
+            return stop(
+                pos,
+                format!("record (opcode 0x{op:02x}) at byte {pos} does not decode: {e}"),
+            );
+        }
         let record = match mcap::parse_record(op, body) {
             Ok(r) => r,
             Err(e) => {
@@ -140,7 +146,7 @@ pub fn scan(buf: &[u8], mut visit: impl FnMut(usize, &Record<'_>) -> ControlFlow
 fn chunk_records(
     record: &[u8],
     header: &mcap::records::ChunkHeader,
-) -> Result<Vec<Record<'static>>, mcap::McapError> {
+) -> Result<Vec<Record<'static>>, String> {
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
     let limit = usize::try_from(header.uncompressed_size)
         .unwrap_or(usize::MAX)
@@ -152,10 +158,22 @@ fn chunk_records(
             .with_validate_chunk_crcs(true)
             .with_record_length_limit(limit),
     );
+    // Bytes after the chunk's records (padding) are dropped: the reader would otherwise take
+    // them for the rest of a record that claims more than the chunk holds, and underflow its
+    // remaining-bytes count (fuzzing: a panic in mcap's `linear_reader.rs`).
+    let records_end =
+        (9 + 40 + header.compression.len() as u64).saturating_add(header.compressed_size);
+    let trimmed;
     let mut rest = record;
+    if (record.len() as u64) > records_end {
+        let mut t = record[..records_end as usize].to_vec();
+        t[1..9].copy_from_slice(&(records_end - 9).to_le_bytes());
+        trimmed = t;
+        rest = &trimmed;
+    }
     let mut out = Vec::new();
     while let Some(event) = reader.next_event() {
-        match event? {
+        match event.map_err(|e| e.to_string())? {
             LinearReadEvent::ReadRequest(need) => {
                 let n = need.min(rest.len());
                 reader.insert(n).copy_from_slice(&rest[..n]);
@@ -163,9 +181,144 @@ fn chunk_records(
                 rest = &rest[n..];
             }
             LinearReadEvent::Record { data, opcode } => {
-                out.push(mcap::parse_record(opcode, data)?.into_owned());
+                check_lengths(opcode, data)?;
+                out.push(
+                    mcap::parse_record(opcode, data)
+                        .map_err(|e| e.to_string())?
+                        .into_owned(),
+                );
             }
         }
     }
     Ok(out)
+}
+
+/// Checks that every length-prefixed field (string, byte array, map) of an MCAP record body
+/// lies within the body. `mcap::parse_record` (0.26, through binrw) reserves what a string's
+/// length prefix claims, up to 4 GiB, before reading it (fuzzing: a 29 KB file asked for
+/// 2.6 GB); fixed-size fields and trailing bytes (fields added by later MCAP versions) are
+/// not checked here.
+fn check_lengths(op: u8, body: &[u8]) -> Result<(), String> {
+    struct Fields<'a> {
+        body: &'a [u8],
+        pos: usize,
+    }
+    impl<'a> Fields<'a> {
+        fn take(&mut self, n: u64) -> Result<&'a [u8], String> {
+            let start = self.pos;
+            let end = usize::try_from(n)
+                .ok()
+                .and_then(|n| start.checked_add(n))
+                .filter(|&end| end <= self.body.len())
+                .ok_or_else(|| {
+                    format!(
+                        "a field of {n} bytes at byte {start} of the record runs past its end ({} bytes)",
+                        self.body.len()
+                    )
+                })?;
+            self.pos = end;
+            Ok(&self.body[start..end])
+        }
+        fn len32(&mut self) -> Result<u64, String> {
+            let b = self.take(4)?;
+            Ok(u64::from(u32::from_le_bytes(
+                b.try_into().expect("4 bytes"),
+            )))
+        }
+        fn len64(&mut self) -> Result<u64, String> {
+            let b = self.take(8)?;
+            Ok(u64::from_le_bytes(b.try_into().expect("8 bytes")))
+        }
+        /// A string, `uint32`-length bytes or a map of fixed-size entries.
+        fn prefixed32(&mut self) -> Result<&'a [u8], String> {
+            let n = self.len32()?;
+            self.take(n)
+        }
+        /// A `Map<String, String>`: the entries' strings must lie within the map.
+        fn string_map(&mut self) -> Result<(), String> {
+            let mut map = Fields {
+                body: self.prefixed32()?,
+                pos: 0,
+            };
+            while map.pos < map.body.len() {
+                map.prefixed32()?;
+                map.prefixed32()?;
+            }
+            Ok(())
+        }
+    }
+    let mut f = Fields { body, pos: 0 };
+    match op {
+        // Header: profile, library.
+        0x01 => {
+            f.prefixed32()?;
+            f.prefixed32()?;
+        }
+        // Schema: id, name, encoding, data.
+        0x03 => {
+            f.take(2)?;
+            f.prefixed32()?;
+            f.prefixed32()?;
+            f.prefixed32()?;
+        }
+        // Channel: id, schema id, topic, message encoding, metadata.
+        0x04 => {
+            f.take(4)?;
+            f.prefixed32()?;
+            f.prefixed32()?;
+            f.string_map()?;
+        }
+        // Chunk: times, uncompressed size and CRC, compression, records.
+        0x06 => {
+            f.take(28)?;
+            f.prefixed32()?;
+            let n = f.len64()?;
+            f.take(n)?;
+        }
+        // Message index: channel id, (time, offset) array.
+        0x07 => {
+            f.take(2)?;
+            f.prefixed32()?;
+        }
+        // Chunk index: times, offset, length, message index offsets, index length, compression.
+        0x08 => {
+            f.take(32)?;
+            f.prefixed32()?;
+            f.take(8)?;
+            f.prefixed32()?;
+        }
+        // Attachment: times, name, media type, data.
+        0x09 => {
+            f.take(16)?;
+            f.prefixed32()?;
+            f.prefixed32()?;
+            let n = f.len64()?;
+            f.take(n)?;
+        }
+        // Attachment index: offset, length, times, size, name, media type.
+        0x0A => {
+            f.take(40)?;
+            f.prefixed32()?;
+            f.prefixed32()?;
+        }
+        // Statistics: counts, times, per-channel message counts.
+        0x0B => {
+            f.take(42)?;
+            f.prefixed32()?;
+        }
+        // Metadata: name, map.
+        0x0C => {
+            f.prefixed32()?;
+            f.string_map()?;
+        }
+        // Metadata index: offset, length, name.
+        0x0D => {
+            f.take(16)?;
+            f.prefixed32()?;
+        }
+        // Footer, Message, Summary offset, Data end, unknown opcodes: no length prefix that
+        // the crate allocates from.
+        _ => {}
+    }
+    Ok(())
 }

@@ -243,7 +243,7 @@ pub fn read_png_u16(path: &Path) -> Result<ImageU16, DatasetError> {
         )));
     }
     // The header alone must not decide the allocation (fuzzing: a 60000x60000 header of a
-    // 100-byte file asked for 7.2 GB); images are at most a depth frame's capacity.
+    // 69-byte file asked for 7.2 GB); images are at most a depth frame's capacity.
     let (w, h) = (reader.info().width, reader.info().height);
     if w as usize > MAX_DEPTH_WIDTH || h as usize > MAX_DEPTH_HEIGHT {
         return Err(png_err(format!(
