@@ -524,48 +524,10 @@ mod tests {
         let _ = std::fs::remove_dir_all(&empty);
     }
 
-    /// A valid PNG header of a 16-bit greyscale image of `w`x`h` with almost no pixel data
-    /// (the fuzz regression input: the header alone asks for gigabytes).
-    fn huge_header_png(w: u32, h: u32) -> Vec<u8> {
-        fn chunk(out: &mut Vec<u8>, ty: &[u8], body: &[u8]) {
-            out.extend_from_slice(&(body.len() as u32).to_be_bytes());
-            let start = out.len();
-            out.extend_from_slice(ty);
-            out.extend_from_slice(body);
-            let crc = crc32(&out[start..]);
-            out.extend_from_slice(&crc.to_be_bytes());
-        }
-        fn crc32(bytes: &[u8]) -> u32 {
-            let mut c = !0u32;
-            for &b in bytes {
-                c ^= u32::from(b);
-                for _ in 0..8 {
-                    c = if c & 1 != 0 {
-                        0xEDB8_8320 ^ (c >> 1)
-                    } else {
-                        c >> 1
-                    };
-                }
-            }
-            !c
-        }
-        let mut out = b"\x89PNG\r\n\x1a\n".to_vec();
-        let mut ihdr = Vec::new();
-        ihdr.extend_from_slice(&w.to_be_bytes());
-        ihdr.extend_from_slice(&h.to_be_bytes());
-        ihdr.extend_from_slice(&[16, 0, 0, 0, 0]);
-        chunk(&mut out, b"IHDR", &ihdr);
-        // zlib stream of 64 zero bytes.
-        chunk(
-            &mut out,
-            b"IDAT",
-            &[
-                0x78, 0x9c, 0x63, 0x60, 0xa0, 0x0c, 0x00, 0x00, 0x00, 0x40, 0x00, 0x01,
-            ],
-        );
-        chunk(&mut out, b"IEND", &[]);
-        out
-    }
+    /// The fuzz regression input: a valid PNG header of a 16-bit greyscale image of
+    /// 60000x60000 with almost no pixel data (the header alone asks for gigabytes).
+    const HUGE_HEADER_PNG: &[u8] =
+        include_bytes!("../../../fuzz/regressions/depth_png/gray16-60000x60000-header.png");
 
     #[test]
     fn fuzz_huge_png_header_is_rejected_before_allocating() {
@@ -581,11 +543,7 @@ mod tests {
         )
         .unwrap();
         write_frame(&dir, 0, 4, 4, &[1000; 16], &Rigid::IDENTITY).unwrap();
-        std::fs::write(
-            dir.join("frame-000000.depth.png"),
-            huge_header_png(60_000, 60_000),
-        )
-        .unwrap();
+        std::fs::write(dir.join("frame-000000.depth.png"), HUGE_HEADER_PNG).unwrap();
         let e = FrameFolder::open(&dir).unwrap_err().to_string();
         assert!(
             e.contains("60000x60000") && e.contains("larger than"),
