@@ -391,6 +391,27 @@ impl Robot {
             .collect()
     }
 
+    /// Copies named joint positions (as a joint-state message lists them) into `q` (robot
+    /// joint order), then lets the mimic joints follow their leaders. Names the robot does
+    /// not have are ignored; returns how many robot joints were found.
+    pub fn set_named_positions<'a>(
+        &self,
+        named: impl IntoIterator<Item = (&'a str, f64)>,
+        q: &mut [f64],
+    ) -> Result<usize, RobotError> {
+        self.check_q(q)?;
+        let names = self.joint_names();
+        let mut found = 0;
+        for (name, value) in named {
+            if let Some(qi) = names.iter().position(|n| *n == name) {
+                q[qi] = value;
+                found += 1;
+            }
+        }
+        self.apply_mimic(q)?;
+        Ok(found)
+    }
+
     /// Sets every mimic joint of `q` to `multiplier * leader + offset` (leaders before
     /// followers, so chains of mimics resolve in tree order).
     pub fn apply_mimic(&self, q: &mut [f64]) -> Result<(), RobotError> {

@@ -330,3 +330,36 @@ fn ik_options_defaults_are_trac_ik_tolerances() {
         (1e-5, 1e-5)
     );
 }
+
+#[test]
+fn named_positions_fill_the_robot_order_and_the_mimic_finger_follows() {
+    let (robot, _) = load();
+    let names = robot.joint_names();
+    let mut q = vec![0.0; robot.dof()];
+    // The drives' order reversed, without the mimic finger, plus a name the robot lacks.
+    let named: Vec<(&str, f64)> = names
+        .iter()
+        .enumerate()
+        .rev()
+        .filter(|(_, n)| **n != "finger_right_joint")
+        .map(|(i, n)| (*n, 0.01 * (i + 1) as f64))
+        .chain([("no_such_joint", 9.0)])
+        .collect();
+    let found = robot.set_named_positions(named, &mut q).unwrap();
+    assert_eq!(found, robot.dof() - 1);
+    let left = names
+        .iter()
+        .position(|n| *n == "finger_left_joint")
+        .unwrap();
+    let right = names
+        .iter()
+        .position(|n| *n == "finger_right_joint")
+        .unwrap();
+    for (i, v) in q.iter().enumerate().filter(|(i, _)| *i != right) {
+        assert!((v - 0.01 * (i + 1) as f64).abs() < 1e-12, "joint {i}");
+    }
+    let (_, rule, leader) = robot.mimic_joints()[0];
+    assert_eq!(leader, left);
+    assert!((q[right] - (rule.multiplier * q[left] + rule.offset)).abs() < 1e-12);
+    assert!(robot.set_named_positions([], &mut [0.0; 2]).is_err());
+}

@@ -26,16 +26,12 @@ const COMMANDS: &str = "operator_commands";
 const JOINT_STATES: &str = "joint_states";
 const CANDIDATES: &str = "grasp_candidates";
 
-/// Joint positions by the robot's joint names from a `JointState` (mimic joints it leaves out
-/// follow their leader).
+/// Joint positions by the robot's joint names from a `JointState` (mimic joints follow their
+/// leader).
 fn update_seed(robot: &Robot, js: &JointState, seed: &mut [f64]) {
     let n = (js.joint_count as usize).min(shared_types::MAX_JOINTS);
-    for (qi, name) in robot.joint_names().iter().enumerate() {
-        if let Some(k) = js.names[..n].iter().position(|m| m.as_str() == *name) {
-            seed[qi] = js.position[k];
-        }
-    }
-    let _ = robot.apply_mimic(seed);
+    let named = js.names[..n].iter().map(|m| m.as_str()).zip(js.position);
+    let _ = robot.set_named_positions(named, seed);
 }
 
 pub fn run(config: &GraspConfig) -> anyhow::Result<()> {

@@ -11,15 +11,8 @@ use crate::api::LinkShapeJson;
 /// state leaves out follow their leader. Returns how many joints were found.
 pub fn update_from_joint_state(robot: &Robot, js: &JointState, q: &mut [f64]) -> usize {
     let n = (js.joint_count as usize).min(shared_types::MAX_JOINTS);
-    let mut found = 0;
-    for (qi, name) in robot.joint_names().iter().enumerate() {
-        if let Some(k) = js.names[..n].iter().position(|m| m.as_str() == *name) {
-            q[qi] = js.position[k];
-            found += 1;
-        }
-    }
-    let _ = robot.apply_mimic(q);
-    found
+    let named = js.names[..n].iter().map(|m| m.as_str()).zip(js.position);
+    robot.set_named_positions(named, q).unwrap_or(0)
 }
 
 fn pose_parts(p: &Isometry3<f64>) -> ([f64; 3], [f64; 4]) {
