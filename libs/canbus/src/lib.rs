@@ -237,6 +237,64 @@ pub fn open_bus(
     })
 }
 
+/// How much of a process's memory [`lock_memory`] pinned in RAM.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MemoryLock {
+    /// Every page mapped now and later (`MCL_CURRENT | MCL_FUTURE`): no page fault in the
+    /// cycle, ever. Needs `CAP_IPC_LOCK` or an unlimited `RLIMIT_MEMLOCK`.
+    All,
+    /// The pages mapped now (`MCL_CURRENT`), within a finite `RLIMIT_MEMLOCK`: the code and
+    /// the buffers allocated during set-up stay resident; later allocations may still fault.
+    Current,
+}
+
+/// Pins the process's memory in RAM, as a cyclic real-time process should once its set-up is
+/// done: the first run of a code path then does not wait for its page to be read from the
+/// binary's file system (on a network or 9p file system, milliseconds), and nothing it uses
+/// is swapped out. `MCL_FUTURE` is only asked for when the lock limit cannot make later
+/// allocations fail (unlimited `RLIMIT_MEMLOCK` or root); otherwise only the current pages.
+pub fn lock_memory() -> std::io::Result<MemoryLock> {
+    let mut limit = libc::rlimit {
+        rlim_cur: 0,
+        rlim_max: 0,
+    };
+    // SAFETY: plain system calls with a valid out-parameter.
+    let unlimited = unsafe {
+        libc::geteuid() == 0
+            || (libc::getrlimit(libc::RLIMIT_MEMLOCK, &mut limit) == 0
+                && limit.rlim_cur == libc::RLIM_INFINITY)
+    };
+    let (flags, mode) = if unlimited {
+        (libc::MCL_CURRENT | libc::MCL_FUTURE, MemoryLock::All)
+    } else {
+        (libc::MCL_CURRENT, MemoryLock::Current)
+    };
+    // SAFETY: plain system call; locking pages changes no memory contents.
+    if unsafe { libc::mlockall(flags) } == 0 {
+        Ok(mode)
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// [`lock_memory`] when `enabled` (the processes' `lock_memory` key), with the outcome logged:
+/// a process that cannot lock its memory still runs, with a warning that says why.
+pub fn lock_memory_if(enabled: bool) {
+    if !enabled {
+        return;
+    }
+    match lock_memory() {
+        Ok(MemoryLock::All) => tracing::info!("memory locked (current and future pages)"),
+        Ok(MemoryLock::Current) => tracing::info!(
+            "memory locked (pages mapped now; RLIMIT_MEMLOCK is finite, so not future ones)"
+        ),
+        Err(e) => tracing::warn!(
+            "cannot lock memory: {e}; page faults may delay cycles (raise RLIMIT_MEMLOCK, \
+             e.g. LimitMEMLOCK=infinity, or set lock_memory = false)"
+        ),
+    }
+}
+
 /// Runs the calling process's thread with `SCHED_FIFO` at `priority` (1..=99), as a cyclic
 /// CAN master or simulator should; 0 does nothing. Fails without `CAP_SYS_NICE`.
 pub fn set_realtime_priority(priority: u8) -> std::io::Result<()> {

@@ -39,6 +39,15 @@ pub struct DriverConfig {
     /// `CAP_SYS_NICE` (root); without it the driver warns and runs normally.
     #[serde(default)]
     pub realtime_priority: u8,
+    /// Pin the process's memory in RAM (`mlockall`) once set up, so that no page fault
+    /// (code read from disk on its first use, swapping) delays a cycle. Without the right
+    /// (`CAP_IPC_LOCK`, `RLIMIT_MEMLOCK`) the driver locks what the limit allows, or warns.
+    #[serde(default = "default_true")]
+    pub lock_memory: bool,
+}
+
+fn default_true() -> bool {
+    true
 }
 
 fn default_network() -> PathBuf {

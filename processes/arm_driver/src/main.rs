@@ -236,6 +236,8 @@ fn main() -> anyhow::Result<()> {
         sync_rate_hz = config.sync_rate_hz,
         "driving"
     );
+    // Everything the loop needs is mapped now: pin it before the first cycle.
+    canbus::lock_memory_if(config.lock_memory);
     let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
     let mut next_heartbeat = Instant::now();
     // The pipeline inputs are checked at most once per millisecond, not on every wake-up

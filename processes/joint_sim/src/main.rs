@@ -151,6 +151,7 @@ fn main() -> anyhow::Result<()> {
         bus = ?config.can.bus,
         "simulating"
     );
+    canbus::lock_memory_if(config.lock_memory);
     rt.set_state(HealthState::Running, "");
     let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
     let mut next_heartbeat = Instant::now();
