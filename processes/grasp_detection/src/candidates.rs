@@ -101,8 +101,8 @@ pub enum DetectError {
     Params(String),
 }
 
-/// A point of a sample's slab in the sample's frame: `d = point - sample`, `dn = d . n`,
-/// `db = d . b`; for segment points also the normal's components `nn`, `nb`, `na`.
+/// A segment point of a sample's slab in the sample's frame: `d = point - sample`,
+/// `dn = d . n`, `db = d . b`, and the normal's components `nn`, `nb`, `na`.
 struct LocalPoint {
     dn: f64,
     db: f64,
@@ -110,10 +110,6 @@ struct LocalPoint {
     nb: f64,
     na: f64,
     idx: u32,
-    /// Within the fingers' slab (`|d . a| <= hand_height / 2 + clearance`), not only the palm's.
-    finger_slab: bool,
-    /// Not the segment's own point.
-    foreign: bool,
 }
 
 struct SlabPoint {
@@ -123,10 +119,32 @@ struct SlabPoint {
     idx: u32,
 }
 
+/// The collision points of a sample's slab in the sample's frame (see [`LocalPoint`]),
+/// struct-of-arrays and split by what they can hit, so that the per-orientation binning is
+/// three branch-free loops.
+#[derive(Default)]
+struct CollSlab {
+    /// Only the hand body's slab (outside the fingers'): `(dn, db)`.
+    palm_only: Vec<[f64; 2]>,
+    /// The fingers' slab, the segment's own points.
+    own: Vec<[f64; 2]>,
+    /// The fingers' slab, points of other objects.
+    foreign: Vec<[f64; 2]>,
+}
+
+impl CollSlab {
+    fn clear(&mut self) {
+        self.palm_only.clear();
+        self.own.clear();
+        self.foreign.clear();
+    }
+}
+
 /// Per-bin minimum `x` of the slab points, over `y` bins.
 struct Bins {
     y0: f64,
-    width: f64,
+    /// `1 / bin width` (the hot loops multiply).
+    inv_width: f64,
     min_all: Vec<f64>,
     min_foreign: Vec<f64>,
     min_segment: Vec<f64>,
@@ -138,7 +156,7 @@ impl Bins {
         let n = ((2.0 * y_half) / width).ceil() as usize + 1;
         Self {
             y0: -y_half,
-            width,
+            inv_width: 1.0 / width,
             min_all: vec![f64::INFINITY; n],
             min_foreign: vec![f64::INFINITY; n],
             min_segment: vec![f64::INFINITY; n],
@@ -157,15 +175,50 @@ impl Bins {
     /// for `t >= 0`: no libm call in the hot loop.)
     #[inline]
     fn bin(&self, y: f64) -> Option<usize> {
-        let t = (y - self.y0) / self.width;
+        let t = (y - self.y0) * self.inv_width;
         (t >= 0.0 && t < self.min_all.len() as f64).then_some(t as usize)
     }
 
     /// The bin of `y` clamped to `[0, last]`.
     #[inline]
     fn clamped(&self, y: f64, last: usize) -> usize {
-        let t = (y - self.y0) / self.width;
+        let t = (y - self.y0) * self.inv_width;
         if t > 0.0 { (t as usize).min(last) } else { 0 }
+    }
+
+    /// The bin coordinate `t = y sy + oy` (bin `floor(t)`).
+    fn scale(&self) -> (f64, f64) {
+        (self.inv_width, -self.y0 * self.inv_width)
+    }
+
+    /// Bins every point of `pts` (`(dn, db)` in the sample's frame) at hand coordinates
+    /// `x = dn an + db ab`, `y = dn cn + db cb` (`dirs = (an, ab, cn, cb)`) into the per-bin
+    /// minima of `x`: every slice of `mins` (each with one entry per bin) is updated.
+    /// `(sy, oy)` come from [`Bins::scale`].
+    #[inline]
+    fn bin_min<const N: usize>(
+        (sy, oy): (f64, f64),
+        pts: &[[f64; 2]],
+        (an, ab, cn, cb): (f64, f64, f64, f64),
+        mut mins: [&mut [f64]; N],
+    ) {
+        let n = mins[0].len();
+        debug_assert!(mins.iter().all(|m| m.len() == n));
+        let (nf, last) = (n as f64, n - 1);
+        for &[dn, db] in pts {
+            let x = dn * an + db * ab;
+            let t = (dn * cn + db * cb) * sy + oy;
+            // Branch-free (the points' bins are unpredictable): a point outside the bins
+            // goes to a clamped bin with x = +inf, which changes nothing; the saturating
+            // cast takes t < 0 to bin 0. Plain comparisons, not f64::min: x is never NaN
+            // here, and min's NaN handling doubles the cost of this loop.
+            let x = if t >= 0.0 && t < nf { x } else { f64::INFINITY };
+            let bi = (t as usize).min(last);
+            for m in mins.iter_mut() {
+                let v = m[bi];
+                m[bi] = if x < v { x } else { v };
+            }
+        }
     }
 
     /// Minimum over the bins overlapping `[lo, hi]` (inclusive of partial bins: conservative).
@@ -261,7 +314,7 @@ pub fn detect_oriented(
     let mut seg_slab_idx = Vec::new();
     let mut coll_slab_idx = Vec::new();
     let mut seg_local: Vec<LocalPoint> = Vec::new();
-    let mut coll_local: Vec<LocalPoint> = Vec::new();
+    let mut coll_slab = CollSlab::default();
     let mut seg_pts: Vec<SlabPoint> = Vec::new();
     let mut sorted: Vec<SlabPoint> = Vec::new();
     let mut bin_of: Vec<usize> = Vec::new();
@@ -299,28 +352,27 @@ pub fn detect_oriented(
                     nb: nr.dot(&b),
                     na: nr.dot(&a),
                     idx: i,
-                    finger_slab: true,
-                    foreign: false,
                 }
             })
         }));
         coll_slab_idx.clear();
         coll_grid.within(&coll, &p, crop, &mut coll_slab_idx);
-        coll_local.clear();
-        coll_local.extend(coll_slab_idx.iter().filter_map(|&i| {
+        coll_slab.clear();
+        for &i in &coll_slab_idx {
             let d = coll[i as usize] - p;
             let da = d.dot(&a).abs();
-            (da <= half_palm).then(|| LocalPoint {
-                dn: d.dot(&n),
-                db: d.dot(&b),
-                nn: 0.0,
-                nb: 0.0,
-                na: 0.0,
-                idx: i,
-                finger_slab: da <= half_h + clr,
-                foreign: foreign[i as usize],
-            })
-        }));
+            if da > half_palm {
+                continue;
+            }
+            let q = [d.dot(&n), d.dot(&b)];
+            if da > half_h + clr {
+                coll_slab.palm_only.push(q);
+            } else if foreign[i as usize] {
+                coll_slab.foreign.push(q);
+            } else {
+                coll_slab.own.push(q);
+            }
+        }
 
         for k in 0..params.num_orientations {
             let theta = -std::f64::consts::FRAC_PI_2
@@ -332,23 +384,19 @@ pub fn detect_oriented(
             let (an, ab) = (approach.dot(&n), approach.dot(&b));
             let (cn, cb, ca) = (closing.dot(&n), closing.dot(&b), closing.dot(&a));
             bins.reset();
-            for q in &coll_local {
-                let (x, y) = (q.dn * an + q.db * ab, q.dn * cn + q.db * cb);
-                // Plain comparisons, not f64::min: x is never NaN here, and min's NaN
-                // handling doubles the cost of this loop.
-                if let Some(bi) = bins.bin(y) {
-                    if x < bins.min_palm[bi] {
-                        bins.min_palm[bi] = x;
-                    }
-                    if !q.finger_slab {
-                        continue;
-                    }
-                    if x < bins.min_all[bi] {
-                        bins.min_all[bi] = x;
-                    }
-                    if q.foreign && x < bins.min_foreign[bi] {
-                        bins.min_foreign[bi] = x;
-                    }
+            let (dirs, scale) = ((an, ab, cn, cb), bins.scale());
+            // The hand body's minima: the palm-only points here, the fingers' slab below.
+            Bins::bin_min(scale, &coll_slab.palm_only, dirs, [&mut bins.min_palm]);
+            Bins::bin_min(scale, &coll_slab.own, dirs, [&mut bins.min_all]);
+            Bins::bin_min(
+                scale,
+                &coll_slab.foreign,
+                dirs,
+                [&mut bins.min_all, &mut bins.min_foreign],
+            );
+            for (p, &f) in bins.min_palm.iter_mut().zip(&bins.min_all) {
+                if f < *p {
+                    *p = f;
                 }
             }
             // Segment slab points bucketed by y-bin (counting sort), so that a y-range is a
@@ -359,9 +407,8 @@ pub fn detect_oriented(
             for q in &seg_local {
                 let (x, y) = (q.dn * an + q.db * ab, q.dn * cn + q.db * cb);
                 let Some(bi) = bins.bin(y) else { continue };
-                if x < bins.min_segment[bi] {
-                    bins.min_segment[bi] = x;
-                }
+                let v = bins.min_segment[bi];
+                bins.min_segment[bi] = if x < v { x } else { v };
                 counts[bi] += 1;
                 bin_of.push(bi);
                 seg_pts.push(SlabPoint {

@@ -267,11 +267,18 @@ pub fn oriented_normals(
             fallback_viewpoint,
         } => {
             let mut normals = estimate_normals(points, grid, radius, fallback_viewpoint);
-            let ref_grid = Grid::new(refs, radius);
+            // The nearest reference point, searched within a third of the radius first (the
+            // points are usually a downsampling of the references, so one is that close) and
+            // within the radius only when none is: the same point, a ninth of the cells.
+            let near = radius / 3.0;
+            let ref_grid = Grid::new(refs, near);
             let mut nb = Vec::new();
             for (p, n) in points.iter().zip(normals.iter_mut()) {
                 nb.clear();
-                ref_grid.within(refs, p, radius, &mut nb);
+                ref_grid.within(refs, p, near, &mut nb);
+                if nb.is_empty() {
+                    ref_grid.within(refs, p, radius, &mut nb);
+                }
                 let nearest = nb.iter().copied().min_by(|&a, &b| {
                     (refs[a as usize] - p)
                         .norm_squared()
