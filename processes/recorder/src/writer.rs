@@ -67,10 +67,23 @@ impl WriteError {
     }
 
     fn mcap(path: &Path, e: mcap::McapError) -> Self {
-        let disk_full = matches!(&e, mcap::McapError::Io(io) if is_enospc(io));
+        // A write that fails inside a record comes back as a binrw error wrapping the I/O
+        // error, one that fails in a compression stream or a flush as a plain I/O error.
+        let disk_full = match &e {
+            mcap::McapError::Io(io) => is_enospc(io),
+            mcap::McapError::Parse(b) => {
+                matches!(b.root_cause(), binrw::Error::Io(io) if is_enospc(io))
+            }
+            _ => false,
+        };
+        // mcap's text for a record writer failure is only "Record parse failed".
+        let message = match &e {
+            mcap::McapError::Parse(b) => format!("writing a record: {b}"),
+            _ => e.to_string(),
+        };
         WriteError::Mcap {
             path: path.to_path_buf(),
-            message: e.to_string(),
+            message,
             disk_full,
         }
     }
@@ -468,5 +481,27 @@ impl Recording {
             self.finish_file()?;
         }
         Ok(std::mem::take(&mut self.files))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_full_disk_is_recognised_however_mcap_wraps_it() {
+        let enospc = || std::io::Error::from_raw_os_error(28);
+        let p = Path::new("x.mcap");
+        assert!(WriteError::mcap(p, mcap::McapError::Io(enospc())).is_disk_full());
+        // The record writer's error: seen on CI when the disk filled inside a record.
+        let parse = mcap::McapError::Parse(binrw::Error::Io(enospc()));
+        assert_eq!(parse.to_string(), "Record parse failed");
+        let e = WriteError::mcap(p, parse);
+        assert!(e.is_disk_full());
+        assert!(e.to_string().contains("No space left on device"), "{e}");
+        let other = std::io::Error::from_raw_os_error(5); // EIO
+        assert!(!WriteError::mcap(p, mcap::McapError::Io(other)).is_disk_full());
+        let other = mcap::McapError::Parse(binrw::Error::Io(std::io::Error::from_raw_os_error(5)));
+        assert!(!WriteError::mcap(p, other).is_disk_full());
     }
 }
