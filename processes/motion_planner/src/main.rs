@@ -569,6 +569,11 @@ fn run_process(config: &PlannerConfig, config_dir: &Path) -> anyhow::Result<()> 
         {
             state.rebuild_map();
         }
+        // The map work above can take a while: the start of a plan must be the arm's
+        // latest state, not the one from before it.
+        while let Some(s) = joint_states.receive()? {
+            state.joint_state = Some((*s.payload(), Instant::now()));
+        }
         server.serve(&mut items, |req, out| {
             let h = state.answer(req, &trajectories);
             out.extend_from_slice(&state.items);

@@ -492,6 +492,11 @@ impl Planner {
         }
         let dof = self.arm.dof();
         let (g_lo, g_hi) = self.arm.limits[dof - 1];
+        // The gripper's targets stay a hair inside its travel: a target on the limit itself
+        // comes out a rounding error beyond it in the trajectory message, and the arm driver
+        // (rightly) refuses any sample past a limit.
+        let inset = 1e-4 * (g_hi - g_lo);
+        let (g_lo, g_hi) = (g_lo + inset, g_hi - inset);
         // The gripper joint is one finger's travel: half the opening.
         let open = (0.5 * (grasp.width_m + g.open_margin_m)).clamp(g_lo, g_hi);
         let closed = (0.5 * (grasp.width_m - g.close_squeeze_m)).clamp(g_lo, g_hi);

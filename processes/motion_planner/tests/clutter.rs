@@ -296,9 +296,11 @@ fn the_grasp_sequence_runs_in_order_and_stays_free() {
     let close = phase("close");
     let open_q = plan.waypoints[close.first_waypoint][dof - 1];
     let closed_q = plan.waypoints[close.last_waypoint][dof - 1];
+    // Opened as far as it goes, a hair (1e-4 of the travel) inside the limit: a target on
+    // the limit itself comes out beyond it after rounding and the arm driver refuses it.
     assert!(
-        (open_q - 0.05).abs() < 1e-12,
-        "opened to the gripper's limit: {open_q}"
+        open_q < 0.05 && (open_q - 0.05).abs() < 1e-5,
+        "opened to just inside the gripper's limit: {open_q}"
     );
     assert!((closed_q - 0.5 * (0.09 - cfg.grasp.close_squeeze_m)).abs() < 1e-12);
     assert_eq!(
