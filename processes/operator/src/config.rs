@@ -189,6 +189,12 @@ pub struct ExecutionSection {
     pub motion_margin_ms: u64,
     /// Largest joint error at which a goal counts as reached, rad.
     pub goal_tolerance_rad: f64,
+    /// When the planner refuses a grasp (no collision-free approach, unreachable), the next
+    /// ranked candidate is planned, up to this many candidates in all (1: no fallback).
+    pub max_plan_attempts: u32,
+    /// Selected, waiting for grasp candidates: after this long the procedure fails with
+    /// a message (grasp detection restarted or is stuck), ms.
+    pub candidates_timeout_ms: u64,
 }
 
 impl Default for ExecutionSection {
@@ -197,6 +203,8 @@ impl Default for ExecutionSection {
             plan_timeout_ms: 10_000,
             motion_margin_ms: 5000,
             goal_tolerance_rad: 0.02,
+            max_plan_attempts: 5,
+            candidates_timeout_ms: 20_000,
         }
     }
 }

@@ -29,6 +29,8 @@ pub enum MotionStatus {
     Running,
     /// The goal was reached.
     Succeeded,
+    /// The planner refused the goal: nothing moved (another goal may be tried).
+    Refused(String),
     /// Planning or motion failed.
     Failed(String),
 }
@@ -209,7 +211,7 @@ impl Exploration {
                     }
                     status => {
                         let why = match status {
-                            MotionStatus::Failed(w) => w,
+                            MotionStatus::Failed(w) | MotionStatus::Refused(w) => w,
                             _ => "the motion was stopped".to_string(),
                         };
                         tracing::warn!(view = self.views[i].index, %why, "view not reached");

@@ -261,6 +261,30 @@ fn iso(p: &shared_types::Pose) -> Isometry3<f64> {
 
 /// Answers mesh requests from the UI on a thread of its own (own iceoryx2 node), so that a
 /// slow or absent fusion never blocks the event loop.
+/// Starts planning and executing candidate `rank` of `segment_id` from the latest
+/// candidates; a candidate that is gone or a planner that cannot be reached fails the
+/// execution.
+fn start_grasp(
+    executor: &mut planner::PlannerExecutor,
+    procedure: &mut Procedure,
+    candidates: Option<&GraspCandidates>,
+    segment_id: u32,
+    rank: u32,
+) {
+    let c = candidates
+        .filter(|c| c.segment_id == segment_id)
+        .and_then(|c| c.ranked().get(rank as usize).copied());
+    let started = match c {
+        Some(c) => executor
+            .start(MotionGoal::Grasp(Box::new(c)))
+            .map_err(|e| e.to_string()),
+        None => Err(format!("candidate {rank} is gone")),
+    };
+    if let Err(e) = started {
+        procedure.event(Event::ExecutionFailed(e));
+    }
+}
+
 fn spawn_map_worker(
     pipeline: &transport::PipelineConfig,
     rx: Receiver<MapRequest>,
@@ -381,6 +405,8 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
     let (mut next_status, mut next_depth, mut next_state_pub) =
         (Instant::now(), Instant::now(), Instant::now());
     let mut last_published: Option<String> = None;
+    let mut selected_at = Instant::now();
+    let candidates_timeout = Duration::from_millis(config.execution.candidates_timeout_ms);
 
     let handle = server::start(&config.server, shared.clone(), cmd_tx, map_tx)?;
     tracing::info!(
@@ -479,6 +505,9 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
                                         m.aoi_center_m = aoi.map_or([0.0; 3], |a| a.center_m);
                                         m.aoi_radius_m = aoi.map_or(0.0, |a| a.radius_m);
                                     })?;
+                                    if kind == OperatorCommandKind::SelectSegment {
+                                        selected_at = now;
+                                    }
                                     if kind == OperatorCommandKind::Reset {
                                         segments.clear();
                                         candidates = None;
@@ -535,19 +564,13 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
                                     exploration = None;
                                 }
                                 Effect::StartExecution { segment_id, rank } => {
-                                    let c = candidates
-                                        .as_ref()
-                                        .filter(|c| c.segment_id == segment_id)
-                                        .and_then(|c| c.ranked().get(rank as usize).copied());
-                                    let started = match c {
-                                        Some(c) => executor
-                                            .start(MotionGoal::Grasp(Box::new(c)))
-                                            .map_err(|e| e.to_string()),
-                                        None => Err(format!("candidate {rank} is gone")),
-                                    };
-                                    if let Err(e) = started {
-                                        procedure.event(Event::ExecutionFailed(e));
-                                    }
+                                    start_grasp(
+                                        &mut executor,
+                                        &mut procedure,
+                                        candidates.as_deref(),
+                                        segment_id,
+                                        rank,
+                                    );
                                 }
                             }
                         }
@@ -586,12 +609,34 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
                         executor.stop();
                         procedure.event(Event::ExecutionFinished);
                     }
+                    MotionStatus::Refused(why) => {
+                        executor.stop();
+                        tracing::warn!(%why, "the planner refused the grasp");
+                        if let Some(Effect::StartExecution { segment_id, rank }) =
+                            procedure.plan_refused(&why, config.execution.max_plan_attempts)
+                        {
+                            tracing::info!(segment_id, rank, "falling back to the next candidate");
+                            start_grasp(
+                                &mut executor,
+                                &mut procedure,
+                                candidates.as_deref(),
+                                segment_id,
+                                rank,
+                            );
+                        }
+                    }
                     MotionStatus::Failed(why) => {
                         executor.stop();
                         procedure.event(Event::ExecutionFailed(why));
                     }
                     _ => {}
                 }
+            }
+            if procedure.phase() == Phase::Selected && now.duration_since(selected_at) > candidates_timeout {
+                procedure.event(Event::CandidatesTimedOut(format!(
+                    "grasp detection did not answer within {:.0} s (see its health)",
+                    candidates_timeout.as_secs_f64()
+                )));
             }
             if procedure.phase() != Phase::Exploring {
                 exploration = None;

@@ -27,6 +27,8 @@ struct Job {
 enum Current {
     Planning(u64),
     Moving(MotionTracker),
+    /// The planner answered with a refusal: the arm did not move.
+    Refused(String),
     Failed(String),
 }
 
@@ -185,7 +187,7 @@ impl MotionExecutor for PlannerExecutor {
                     }
                     None => Current::Failed("the planner answered an empty trajectory".into()),
                 },
-                Ok((h, _)) => Current::Failed(format!(
+                Ok((h, _)) => Current::Refused(format!(
                     "the planner refused (status {}): {}",
                     h.status,
                     h.message.as_str()
@@ -197,6 +199,7 @@ impl MotionExecutor for PlannerExecutor {
             None => MotionStatus::Idle,
             Some(Current::Planning(_)) => MotionStatus::Running,
             Some(Current::Moving(t)) => t.status(now, arm_q),
+            Some(Current::Refused(w)) => MotionStatus::Refused(w.clone()),
             Some(Current::Failed(w)) => MotionStatus::Failed(w.clone()),
         }
     }

@@ -99,6 +99,11 @@ pub enum Event {
         /// Valid candidates (0: none found).
         count: u32,
     },
+    /// The planner refused the grasp being executed (nothing moved): the procedure falls
+    /// back to the next ranked candidate, if any is left within its attempts.
+    PlanRefused(String),
+    /// No candidates arrived in time after a selection.
+    CandidatesTimedOut(String),
     /// The grasp was executed.
     ExecutionFinished,
     /// Execution failed.
@@ -121,7 +126,8 @@ pub enum Effect {
     StartExploration(AreaOfInterest),
     /// Stop any motion the procedure started (cancel pending plans).
     StopMotion,
-    /// Plan and execute candidate `rank` of `segment_id`.
+    /// Plan and execute candidate `rank` of `segment_id` (also the fallback after a
+    /// refused plan, from [`Procedure::plan_refused`]).
     StartExecution {
         /// The selected segment.
         segment_id: u32,
@@ -198,6 +204,8 @@ pub struct Procedure {
     selected: Option<u32>,
     candidates: Option<u32>,
     executing_rank: Option<u32>,
+    /// Candidates planned in the current execution (fallbacks included).
+    attempts: u32,
     views_done: u32,
     views_total: u32,
     last_command_id: u64,
@@ -223,6 +231,7 @@ impl Procedure {
             selected: None,
             candidates: None,
             executing_rank: None,
+            attempts: 0,
             views_done: 0,
             views_total: 0,
             last_command_id: 0,
@@ -430,6 +439,7 @@ impl Procedure {
                     }
                 };
                 self.executing_rank = Some(rank);
+                self.attempts = 0;
                 self.phase = Phase::Executing;
                 self.detail = format!("executing candidate {rank} of segment {segment_id}");
                 vec![
@@ -469,6 +479,40 @@ impl Procedure {
         };
         self.last_command_id = command_id;
         Ok(effects)
+    }
+
+    /// The planner refused the candidate being executed (`why`; nothing moved). With
+    /// another ranked candidate left and fewer than `max_attempts` tried, the procedure
+    /// stays `executing` with the next rank and returns the [`Effect::StartExecution`] for
+    /// it; otherwise it fails, saying how many were tried and the last reason.
+    pub fn plan_refused(&mut self, why: &str, max_attempts: u32) -> Option<Effect> {
+        if self.phase != Phase::Executing {
+            return None;
+        }
+        let (Some(segment_id), Some(rank), Some(n)) =
+            (self.selected, self.executing_rank, self.candidates)
+        else {
+            self.event(Event::PlanRefused(why.to_string()));
+            return None;
+        };
+        self.attempts += 1;
+        let next = rank + 1;
+        if next < n && self.attempts < max_attempts.max(1) {
+            self.executing_rank = Some(next);
+            self.detail = format!(
+                "executing candidate {next} of segment {segment_id} (candidate {rank} could not be planned: {why})"
+            );
+            Some(Effect::StartExecution {
+                segment_id,
+                rank: next,
+            })
+        } else {
+            let tried = self.attempts;
+            self.event(Event::PlanRefused(format!(
+                "{tried} candidate(s) tried, none could be planned; last (candidate {rank}): {why}"
+            )));
+            None
+        }
     }
 
     /// Applies a pipeline event; returns whether it changed the phase or progress (a stale
@@ -523,6 +567,17 @@ impl Procedure {
                 } else {
                     format!("{count} ranked grasps for segment {segment_id}: confirm to execute")
                 };
+                true
+            }
+            Event::PlanRefused(why) if self.phase == Phase::Executing => {
+                // Only through `plan_refused`, which also says what to start next.
+                self.phase = Phase::Failed;
+                self.detail = format!("execution failed: {why}");
+                true
+            }
+            Event::CandidatesTimedOut(why) if self.phase == Phase::Selected => {
+                self.phase = Phase::Failed;
+                self.detail = format!("no grasp candidates: {why}");
                 true
             }
             Event::ExecutionFinished if self.phase == Phase::Executing => {
@@ -795,6 +850,82 @@ mod tests {
             count: 2
         }));
         assert_eq!(p.phase(), Phase::Segmented);
+    }
+
+    #[test]
+    fn a_refused_plan_falls_back_to_the_next_candidate_within_the_attempts() {
+        // `at(CandidatesReady)` has segment 5 selected with 2 candidates: give it 4.
+        let mut p = at(Phase::CandidatesReady);
+        p.event(Event::Candidates {
+            segment_id: 5,
+            count: 4,
+        });
+        p.command(8, Command::Execute { rank: 0 }).unwrap();
+        assert_eq!(
+            p.plan_refused("approach blocked", 3),
+            Some(Effect::StartExecution {
+                segment_id: 5,
+                rank: 1
+            })
+        );
+        assert_eq!(p.phase(), Phase::Executing);
+        assert_eq!(p.snapshot().executing_rank, Some(1));
+        assert!(
+            p.detail()
+                .contains("candidate 0 could not be planned: approach blocked")
+        );
+        assert_eq!(
+            p.plan_refused("no IK", 3),
+            Some(Effect::StartExecution {
+                segment_id: 5,
+                rank: 2
+            })
+        );
+        // The third refusal uses up the attempts.
+        assert_eq!(p.plan_refused("no path", 3), None);
+        assert_eq!(p.phase(), Phase::Failed);
+        assert!(
+            p.detail().contains(
+                "3 candidate(s) tried, none could be planned; last (candidate 2): no path"
+            ),
+            "{}",
+            p.detail()
+        );
+        // Out of candidates before the attempts: rank 3 is the last of 4.
+        let mut p = at(Phase::CandidatesReady);
+        p.event(Event::Candidates {
+            segment_id: 5,
+            count: 4,
+        });
+        p.command(9, Command::Execute { rank: 3 }).unwrap();
+        assert_eq!(p.plan_refused("x", 5), None);
+        assert_eq!(p.phase(), Phase::Failed);
+        // A new execution starts counting again.
+        p.command(10, Command::Select { segment_id: 5 }).unwrap();
+        p.event(Event::Candidates {
+            segment_id: 5,
+            count: 4,
+        });
+        p.command(11, Command::Execute { rank: 0 }).unwrap();
+        assert!(p.plan_refused("x", 2).is_some());
+        // Not executing: nothing to fall back from.
+        let mut p = at(Phase::Segmented);
+        assert_eq!(p.plan_refused("x", 5), None);
+        assert_eq!(p.phase(), Phase::Segmented);
+    }
+
+    #[test]
+    fn waiting_for_candidates_times_out_only_while_selected() {
+        let mut p = at(Phase::Selected);
+        assert!(p.event(Event::CandidatesTimedOut("no answer in 20 s".into())));
+        assert_eq!(p.phase(), Phase::Failed);
+        assert!(
+            p.detail()
+                .contains("no grasp candidates: no answer in 20 s")
+        );
+        let mut p = at(Phase::CandidatesReady);
+        assert!(!p.event(Event::CandidatesTimedOut("late".into())));
+        assert_eq!(p.phase(), Phase::CandidatesReady);
     }
 
     #[test]
