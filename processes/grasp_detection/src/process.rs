@@ -2,8 +2,10 @@
 //!
 //! Subscribes `operator_commands` (acts on `SelectSegment`; `Reset` forgets the selection) and
 //! `joint_states` (the IK seed), asks fusion's points service for the segment and the scene
-//! around it, publishes `GraspCandidates` on `grasp_candidates` (also when nothing is valid:
-//! `candidate_count = 0` with the rejection counts, so the operator sees why).
+//! around it, publishes `GraspCandidates` on `grasp_candidates` (also when nothing is valid
+//! or the segment cannot be used: `candidate_count = 0` with the rejection counts, so the
+//! operator sees why). The work of a selection runs on a worker thread; the event loop keeps
+//! the heartbeat.
 
 use std::time::Duration;
 
@@ -32,6 +34,26 @@ fn update_seed(robot: &Robot, js: &JointState, seed: &mut [f64]) {
     let n = (js.joint_count as usize).min(shared_types::MAX_JOINTS);
     let named = js.names[..n].iter().map(|m| m.as_str()).zip(js.position);
     let _ = robot.set_named_positions(named, seed);
+}
+
+/// A selection for the worker thread: the map's answer and the IK seed at the time.
+struct Job {
+    segment_id: u32,
+    /// The first `n_seg` points are the segment's, the rest the scene around it.
+    n_seg: usize,
+    points: Vec<SurfacePoint>,
+    seed: Vec<f64>,
+}
+
+/// The worker's answer to a [`Job`].
+struct Done {
+    segment_id: u32,
+    n_seg: usize,
+    scene_points: usize,
+    result: Result<
+        grasp_detection::selection::SelectionResult,
+        grasp_detection::candidates::DetectError,
+    >,
 }
 
 pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
@@ -69,6 +91,57 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
         .home_configuration(robot)
         .context("the robot config's home configuration")?;
 
+    // Detection, re-scoring and validation take from tens of ms (release) to seconds (debug
+    // builds, big segments): they run on a worker thread, so that the event loop keeps its
+    // heartbeat and reads commands meanwhile. A newer selection waiting in the queue
+    // supersedes an older one that has not started.
+    let (job_tx, job_rx) = std::sync::mpsc::channel::<Job>();
+    let (done_tx, done_rx) = std::sync::mpsc::channel::<Done>();
+    let hand = config.hand;
+    let detect = config.detect.clone();
+    let max_rescored = config.process.max_rescored;
+    let viewpoint = world_from_base * Point3::new(0.0, 0.0, 1.0);
+    std::thread::Builder::new()
+        .name("grasp-worker".into())
+        .spawn(move || {
+            while let Ok(mut job) = job_rx.recv() {
+                while let Ok(newer) = job_rx.try_recv() {
+                    tracing::info!(
+                        superseded = job.segment_id,
+                        segment_id = newer.segment_id,
+                        "a newer selection replaces a waiting one"
+                    );
+                    job = newer;
+                }
+                let (segment, scene) = job.points.split_at(job.n_seg);
+                let result = grasps_for_segment(
+                    segment,
+                    scene,
+                    SelectionContext {
+                        world_from_base,
+                        hand: &hand,
+                        detect: &detect,
+                        scorer: &scorer,
+                        scoring: &scoring,
+                        max_rescored,
+                        validator: &mut validator,
+                        seed: &job.seed,
+                        fallback_viewpoint_world: viewpoint,
+                    },
+                );
+                let done = Done {
+                    segment_id: job.segment_id,
+                    n_seg: job.n_seg,
+                    scene_points: job.points.len() - job.n_seg,
+                    result,
+                };
+                if done_tx.send(done).is_err() {
+                    break;
+                }
+            }
+        })
+        .context("starting the grasp worker thread")?;
+
     let rt = Runtime::from_env("grasp_detection").context("joining the pipeline")?;
     let commands = rt.subscriber::<OperatorCommand>(COMMANDS)?;
     let joint_states = rt.subscriber::<JointState>(JOINT_STATES)?;
@@ -76,119 +149,130 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
     let client = MapClient::new(rt.node(), &rt.config().config)
         .context("opening fusion's points service")?;
     let timeout = Duration::from_millis(config.process.map_timeout_ms);
-    let mut points: Vec<SurfacePoint> = Vec::new();
     let base_frame = FrameId::truncating(&robot_config.tcp.parent_link);
     let base_frame = robot
         .links()
         .first()
         .map(|l| FrameId::truncating(&l.name))
         .unwrap_or(base_frame);
+    // The segment the operator selected last: answers for others (superseded) are dropped.
+    let mut latest_selection: Option<u32> = None;
+    let publish_none = |segment_id: u32| {
+        out.publish_with(|m| {
+            m.header.stamp_ns = shared_types::now_ns();
+            m.header.frame_id = base_frame;
+            m.segment_id = segment_id;
+        })
+    };
 
-    rt.run(&[&commands, &joint_states], None, |rt, _wake| {
-        if let Some(s) = joint_states.receive_latest()? {
-            update_seed(robot, s.payload(), &mut seed);
-        }
-        while let Some(s) = commands.receive()? {
-            let cmd: OperatorCommand = *s.payload();
-            drop(s);
-            match cmd.kind() {
-                Ok(OperatorCommandKind::SelectSegment) => {}
-                Ok(OperatorCommandKind::Reset) => {
-                    rt.set_state(HealthState::Running, "");
-                    continue;
-                }
-                Ok(_) => continue,
-                Err(e) => {
-                    tracing::warn!(%e, "ignoring an operator command");
-                    rt.count_error();
-                    continue;
-                }
+    rt.run(
+        &[&commands, &joint_states],
+        Some(Duration::from_millis(20)),
+        |rt, _wake| {
+            if let Some(s) = joint_states.receive_latest()? {
+                update_seed(robot, s.payload(), &mut seed);
             }
-            let segment_id = cmd.segment_id;
-            let req = PointsRequest {
-                segment_id,
-                flags: POINTS_WITH_SCENE,
-                scene_radius_m: config.process.scene_radius_m,
-                reserved: 0,
-            };
-            let header = match client.points(req, timeout, &mut points) {
-                Ok(h) => h,
-                Err(e) => {
-                    // Fusion may be restarting: report, publish nothing, keep serving.
-                    tracing::warn!(%e, segment_id, "no points for the selected segment");
-                    rt.set_state(HealthState::Degraded, &format!("segment {segment_id}: {e}"));
+            while let Some(s) = commands.receive()? {
+                let cmd: OperatorCommand = *s.payload();
+                drop(s);
+                match cmd.kind() {
+                    Ok(OperatorCommandKind::SelectSegment) => {}
+                    Ok(OperatorCommandKind::Reset) => {
+                        latest_selection = None;
+                        rt.set_state(HealthState::Running, "");
+                        continue;
+                    }
+                    Ok(_) => continue,
+                    Err(e) => {
+                        tracing::warn!(%e, "ignoring an operator command");
+                        rt.count_error();
+                        continue;
+                    }
+                }
+                let segment_id = cmd.segment_id;
+                latest_selection = Some(segment_id);
+                let req = PointsRequest {
+                    segment_id,
+                    flags: POINTS_WITH_SCENE,
+                    scene_radius_m: config.process.scene_radius_m,
+                    reserved: 0,
+                };
+                let mut points: Vec<SurfacePoint> = Vec::new();
+                let header = match client.points(req, timeout, &mut points) {
+                    Ok(h) => h,
+                    Err(e) => {
+                        // Fusion may be restarting: report, publish nothing, keep serving
+                        // (the operator's wait for candidates times out with a message).
+                        tracing::warn!(%e, segment_id, "no points for the selected segment");
+                        rt.set_state(HealthState::Degraded, &format!("segment {segment_id}: {e}"));
+                        continue;
+                    }
+                };
+                let n_seg = (header.item_count as usize).min(points.len());
+                if header.status != STATUS_OK || n_seg < config.process.min_segment_points {
+                    let why = format!(
+                        "segment {segment_id}: map answered status {} with {n_seg} points",
+                        header.status
+                    );
+                    tracing::warn!("{why}");
+                    rt.set_state(HealthState::Degraded, &why);
+                    publish_none(segment_id)?;
                     continue;
                 }
-            };
-            let n_seg = (header.item_count as usize).min(points.len());
-            if header.status != STATUS_OK || n_seg < config.process.min_segment_points {
-                let why = format!(
-                    "segment {segment_id}: map answered status {} with {n_seg} points",
-                    header.status
-                );
-                tracing::warn!("{why}");
-                rt.set_state(HealthState::Degraded, &why);
+                job_tx
+                    .send(Job {
+                        segment_id,
+                        n_seg,
+                        points,
+                        seed: seed.clone(),
+                    })
+                    .map_err(|_| anyhow::anyhow!("the grasp worker thread ended"))?;
+            }
+            while let Ok(done) = done_rx.try_recv() {
+                let segment_id = done.segment_id;
+                if latest_selection != Some(segment_id) {
+                    tracing::info!(segment_id, "dropping the answer for a superseded selection");
+                    continue;
+                }
+                let result = match done.result {
+                    Ok(r) => r,
+                    Err(e) => {
+                        let why = format!("segment {segment_id}: {e}");
+                        tracing::warn!("{why}");
+                        rt.set_state(HealthState::Degraded, &why);
+                        publish_none(segment_id)?;
+                        continue;
+                    }
+                };
                 out.publish_with(|m| {
                     m.header.stamp_ns = shared_types::now_ns();
                     m.header.frame_id = base_frame;
-                    m.segment_id = segment_id;
+                    fill_message(segment_id, &result, m);
                 })?;
-                continue;
+                let detail = format!(
+                    "segment {segment_id}: {} points, {} candidates, {} valid ({:.0}+{:.0} ms)",
+                    done.n_seg,
+                    result.candidates.len(),
+                    result.valid.len(),
+                    result.detect_ms,
+                    result.validate_ms
+                );
+                tracing::info!(
+                    segment_id,
+                    points = done.n_seg,
+                    scene_points = done.scene_points,
+                    candidates = result.candidates.len(),
+                    valid = result.valid.len(),
+                    detect_ms = result.detect_ms,
+                    validate_ms = result.validate_ms,
+                    rejections = ?result.rejections,
+                    "grasps ranked"
+                );
+                rt.set_state(HealthState::Running, &detail);
             }
-            let (segment, scene) = points.split_at(n_seg);
-            let viewpoint = world_from_base * Point3::new(0.0, 0.0, 1.0);
-            let result = grasps_for_segment(
-                segment,
-                scene,
-                SelectionContext {
-                    world_from_base,
-                    hand: &config.hand,
-                    detect: &config.detect,
-                    scorer: &scorer,
-                    scoring: &scoring,
-                    max_rescored: config.process.max_rescored,
-                    validator: &mut validator,
-                    seed: &seed,
-                    fallback_viewpoint_world: viewpoint,
-                },
-            );
-            let result = match result {
-                Ok(r) => r,
-                Err(e) => {
-                    let why = format!("segment {segment_id}: {e}");
-                    tracing::warn!("{why}");
-                    rt.set_state(HealthState::Degraded, &why);
-                    continue;
-                }
-            };
-            out.publish_with(|m| {
-                m.header.stamp_ns = shared_types::now_ns();
-                m.header.frame_id = base_frame;
-                fill_message(segment_id, &result, m);
-            })?;
-            let detail = format!(
-                "segment {segment_id}: {} points, {} candidates, {} valid ({:.0}+{:.0} ms)",
-                n_seg,
-                result.candidates.len(),
-                result.valid.len(),
-                result.detect_ms,
-                result.validate_ms
-            );
-            tracing::info!(
-                segment_id,
-                points = n_seg,
-                scene_points = scene.len(),
-                candidates = result.candidates.len(),
-                valid = result.valid.len(),
-                detect_ms = result.detect_ms,
-                validate_ms = result.validate_ms,
-                rejections = ?result.rejections,
-                "grasps ranked"
-            );
-            rt.set_state(HealthState::Running, &detail);
-        }
-        Ok::<Flow, anyhow::Error>(Flow::Continue)
-    })?;
+            Ok::<Flow, anyhow::Error>(Flow::Continue)
+        },
+    )?;
     tracing::info!("terminated in order");
     Ok(())
 }
