@@ -3,9 +3,9 @@
 //!
 //! The line is cut into steps of at most `step_m` / `step_rad`. Each step's pose is solved
 //! from the previous step's configuration without restarts (so the arm stays on its branch);
-//! a step is refused when IK does not converge or a joint moves more than
-//! `max_joint_step_rad` (a jump through a singularity or a branch switch) and is then
-//! halved, down to 1/64 of the nominal step. The TCP at the joint-space midpoint of each step
+//! a step is refused when IK does not converge (to half of `tolerance_m` and 5 mrad) or
+//! a joint moves more than `max_joint_step_rad` (a jump through a singularity or a branch
+//! switch) and is then halved, down to 1/64 of the nominal step. The TCP at the joint-space midpoint of each step
 //! must lie within `tolerance_m` of the line (else the step is halved too): the joint path
 //! the trajectory interpolates stays on the line. Every step is collision-checked as an edge.
 
@@ -93,7 +93,11 @@ pub fn straight_line(
         let mid: Vec<f64> = q.iter().zip(&prev).map(|(x, y)| 0.5 * (x + y)).collect();
         let mid_pose = tcp_pose(checker, ik, &mid);
         let deviation = distance_to_segment(&Point3::from(mid_pose.translation.vector), &a, &b);
-        let problem = if !stats.converged {
+        // The solver's own tolerance is far below what the line needs: a step that stopped
+        // a few micrometres short is on the line too.
+        let close_enough =
+            stats.position_error_m <= 0.5 * cfg.tolerance_m && stats.orientation_error_rad <= 5e-3;
+        let problem = if !(stats.converged || close_enough) {
             Some(format!(
                 "IK did not converge ({:.2e} m, {:.2e} rad)",
                 stats.position_error_m, stats.orientation_error_rad

@@ -162,6 +162,7 @@ pub struct CollisionChecker {
     env: Arc<Environment>,
     lever: Vec<f64>,
     edge_step: f64,
+    approach_padding: f64,
     link_poses: Vec<Isometry3<f64>>,
     centres: Vec<Vector3<f64>>,
     q_full: Vec<f64>,
@@ -248,6 +249,7 @@ impl CollisionChecker {
             env: Arc::new(Environment::default()),
             lever,
             edge_step: cfg.edge_step_m,
+            approach_padding: cfg.approach_padding_m,
             link_poses: Vec::with_capacity(n_links),
             centres: Vec::new(),
             q_full: Vec::new(),
@@ -273,8 +275,20 @@ impl CollisionChecker {
     }
 
     /// In contact mode the grasp's contact links are not checked against the environment.
+    /// In contact mode every sphere's padding is also at most `approach_padding_m` (and
+    /// edges are sampled finely enough for it): see `CollisionSection::approach_padding_m`.
     pub fn set_contact_mode(&mut self, on: bool) {
         self.contact_mode = on;
+    }
+
+    /// The clearance sphere `s` must keep now.
+    #[inline]
+    fn padding_of(&self, s: &Sphere) -> f64 {
+        if self.contact_mode {
+            s.padding.min(self.approach_padding)
+        } else {
+            s.padding
+        }
     }
 
     /// Counters since the last [`CollisionChecker::reset_stats`].
@@ -342,14 +356,15 @@ impl CollisionChecker {
             }
             for i in range.clone() {
                 let s = &self.spheres[i];
-                let need = s.radius + s.padding;
+                let padding = self.padding_of(s);
+                let need = s.radius + padding;
                 let d = self.env.lower_bound_above(&self.centres[i], need);
                 if d < need {
                     return Ok(Some(format!(
                         "link `{}` within {:.3} m of the environment (clearance needed {:.3} m)",
                         self.arm.robot.links()[s.link].name,
                         (d - s.radius).max(0.0),
-                        s.padding
+                        padding
                     )));
                 }
             }
@@ -406,7 +421,12 @@ impl CollisionChecker {
             .zip(&self.lever)
             .map(|((x, y), r)| (y - x).abs() * r)
             .sum();
-        ((bound / self.edge_step).ceil() as usize).max(1)
+        let step = if self.contact_mode {
+            self.edge_step.min(2.0 * self.approach_padding)
+        } else {
+            self.edge_step
+        };
+        ((bound / step).ceil() as usize).max(1)
     }
 
     /// Whether the straight joint-space edge `a -> b` is valid; `a` is assumed valid (it is

@@ -95,6 +95,13 @@ pub struct CollisionSection {
     /// makes the environment check continuous: between samples the robot keeps
     /// `padding_m - edge_step_m / 2 >= 0`.
     pub edge_step_m: f64,
+    /// Clearance of every robot sphere during the grasp's straight segments (approach,
+    /// close, lift, retreat), where the hand works next to the object by design and the arm
+    /// moves slowly along a short line: the smaller of this and the link's padding, m. The
+    /// edges of those segments are sampled at most `2 *` this apart, so the check stays
+    /// continuous. The map's distance bound already errs on the near side (up to half a
+    /// grid cell's diagonal).
+    pub approach_padding_m: f64,
     /// Links never checked against the environment (the base, fixed on the deck).
     pub environment_exempt_links: Vec<String>,
     /// Spacing of the covering spheres relative to the radius of a cylinder or capsule, and
@@ -109,6 +116,7 @@ impl Default for CollisionSection {
             padding_m: 0.01,
             link_padding_m: BTreeMap::new(),
             edge_step_m: 0.02,
+            approach_padding_m: 0.002,
             environment_exempt_links: vec!["base_link".into()],
             sphere_spacing: 0.5,
         }
@@ -442,6 +450,7 @@ impl PlannerConfig {
             non_negative(&format!("collision.link_padding_m.{link}"), p)?;
         }
         positive("collision.edge_step_m", c.edge_step_m)?;
+        positive("collision.approach_padding_m", c.approach_padding_m)?;
         if !(c.sphere_spacing.is_finite() && c.sphere_spacing > 0.05 && c.sphere_spacing <= 2.0) {
             return bad(
                 "collision.sphere_spacing",
