@@ -40,7 +40,7 @@ pub mod testing;
 pub use config::{ConfigError, LoadedConfig, PipelineConfig, ProcessSpec, TopicConfig};
 pub use error::TransportError;
 pub use ports::{Input, Loan, Publisher, Sample, Subscriber, open_publisher, open_subscriber};
-pub use runtime::{ExitReason, Flow, Runtime, Wake, shutdown_requested};
+pub use runtime::{ExitReason, Flow, Runtime, Wake, install_signal_handling, shutdown_requested};
 
 /// Sets up `tracing` output for a process: stderr, `RUST_LOG` filter (default `info`),
 /// colours only on a terminal (under the supervisor, output goes through a pipe).

@@ -61,7 +61,7 @@ static SIGNALS: std::sync::Once = std::sync::Once::new();
 /// iceoryx2's own handler is installed first (it wakes a waiting WaitSet), then ours, which
 /// chains to it and sets a flag that nothing resets. iceoryx2's flag is consumed by whichever
 /// iceoryx2 call looks at it first, so the loop relies on ours.
-fn install_signal_handling() {
+pub fn install_signal_handling() {
     SIGNALS.call_once(|| {
         let _ = iceoryx2_bb_posix::signal::SignalHandler::termination_requested();
         for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
@@ -188,10 +188,16 @@ impl Runtime {
     /// Sets the state reported in the heartbeat, with a human-readable detail.
     pub fn set_state(&self, state: HealthState, detail: &str) {
         // Log transitions, and new details of a fault; a running process's detail (progress
-        // counters) changes too often to log.
+        // counters) changes too often to log, and so does a fault's whose only change is in
+        // its counters (digits are ignored in the comparison).
         let changed = state != self.state.get();
+        let words = |d: &str| {
+            d.chars()
+                .filter(|c| !c.is_ascii_digit())
+                .collect::<String>()
+        };
         let new_fault = matches!(state, HealthState::Faulted | HealthState::Degraded)
-            && *self.detail.borrow() != detail;
+            && words(&self.detail.borrow()) != words(detail);
         if changed || new_fault {
             match state {
                 HealthState::Faulted | HealthState::Degraded => {
