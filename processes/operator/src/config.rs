@@ -195,6 +195,9 @@ pub struct ExecutionSection {
     /// Selected, waiting for grasp candidates: after this long the procedure fails with
     /// a message (grasp detection restarted or is stuck), ms.
     pub candidates_timeout_ms: u64,
+    /// The pipeline process that drives the arm: while it reports `faulted`, a running
+    /// exploration or execution fails at once with its reason.
+    pub arm_process: String,
 }
 
 impl Default for ExecutionSection {
@@ -203,8 +206,9 @@ impl Default for ExecutionSection {
             plan_timeout_ms: 10_000,
             motion_margin_ms: 5000,
             goal_tolerance_rad: 0.02,
-            max_plan_attempts: 5,
+            max_plan_attempts: 10,
             candidates_timeout_ms: 20_000,
+            arm_process: "arm_driver".into(),
         }
     }
 }

@@ -29,4 +29,5 @@ pub mod nbv;
 pub mod procedure;
 pub mod robot_view;
 pub mod server;
+pub mod truth;
 pub mod views;

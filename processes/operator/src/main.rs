@@ -33,6 +33,8 @@ use shared_types::{
 use transport::service::MapClient;
 use transport::{Flow, Runtime, Subscriber};
 
+mod scenario;
+
 const LONG_ABOUT: &str = "\
 The operator process of rescue-grasp and its command line.
 
@@ -104,6 +106,42 @@ enum Cmd {
         #[arg(long)]
         json: bool,
     },
+    /// Headless run of the whole pipeline on a simulated scene: both interactions scripted
+    /// (the area at the target's true centre, the map segment lying on the target), the
+    /// grasp executed and judged against the scene's ground truth (see `operator::truth`).
+    /// Prints a summary and, last, one JSON line
+    /// `{"success":..,"views":..,"stage_ms":{"explore":..,"segment":..,"detect":..,"plan":..,"execute":..},..}`.
+    /// Exit code 0 when the grasp succeeded, 3 when it did not, 1 on an error.
+    Scenario {
+        /// Scene file (config/scenes/*.toml format).
+        #[arg(long)]
+        scene: PathBuf,
+        /// The object to grasp (an instance name of the scene).
+        #[arg(long)]
+        target: String,
+        /// Print only the JSON line on stdout (progress stays on stderr).
+        #[arg(long)]
+        json: bool,
+        /// The repository's config folder (copied for the run).
+        #[arg(long, default_value = "config")]
+        config_dir: PathBuf,
+        /// Folder of the run's MCAP recording.
+        #[arg(long, default_value = "recordings")]
+        recordings: PathBuf,
+        /// Area-of-interest radius, m.
+        #[arg(long, default_value_t = 0.2)]
+        radius: f64,
+        /// Longest wait for each stage (exploration, detection, execution), s.
+        #[arg(long, default_value_t = 180)]
+        stage_timeout: u64,
+        /// Keep the run's temporary configs and pipeline log.
+        #[arg(long)]
+        keep: bool,
+        /// Seconds between the pipeline coming up and interaction 1 (the map integrates the
+        /// home view meanwhile).
+        #[arg(long, default_value_t = 10.0)]
+        warmup: f64,
+    },
 }
 
 fn main() -> ExitCode {
@@ -121,6 +159,36 @@ fn main() -> ExitCode {
             .context("applying the access token")?;
         match cli.command.unwrap_or(Cmd::Run) {
             Cmd::Run => run(&config).map(|()| ExitCode::SUCCESS),
+            Cmd::Scenario {
+                scene,
+                target,
+                json,
+                config_dir,
+                recordings,
+                radius,
+                stage_timeout,
+                keep,
+                warmup,
+            } => {
+                let settings = scenario::Settings {
+                    config_dir,
+                    recordings,
+                    aoi_radius_m: radius,
+                    stage_timeout_s: stage_timeout,
+                    keep,
+                    warmup_s: warmup,
+                };
+                let o = scenario::run(&scene, &target, &settings)?;
+                if !json {
+                    print_outcome(&o);
+                }
+                println!("{}", serde_json::to_string(&o)?);
+                Ok(if o.success {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(3)
+                })
+            }
             cmd => client_command(&config, cli.addr, cmd),
         }
     })();
@@ -131,6 +199,37 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+fn print_outcome(o: &scenario::Outcome) {
+    let ms = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{:.0} ms", v));
+    println!("scene:    {} (target `{}`)", o.scene, o.target);
+    println!(
+        "result:   {} (procedure {}: {})",
+        if o.success { "SUCCESS" } else { "FAILED" },
+        o.phase,
+        o.detail
+    );
+    println!("views:    {}, segment {:?}", o.views, o.segment);
+    let s = &o.stage_ms;
+    println!(
+        "stages:   explore {}, segment {}, detect {}, plan {}, execute {}",
+        ms(s.explore),
+        ms(s.segment),
+        ms(s.detect),
+        ms(s.plan),
+        ms(s.execute)
+    );
+    if let Some(v) = &o.verdict {
+        println!(
+            "judge:    opening {:?} m, face distance {:?} m, normal angles {:?} deg, lift {:?} m",
+            v.closed_opening_m, v.face_distance_m, v.normal_angle_deg, v.lift_m
+        );
+        for f in &v.failures {
+            println!("          - {f}");
+        }
+    }
+    println!("recorded: {}", o.recordings);
 }
 
 // ---- command line client -------------------------------------------------------------------
@@ -167,7 +266,7 @@ fn client_command(
         Cmd::Execute { rank } => CommandRequest::Execute { rank },
         Cmd::Abort => CommandRequest::Abort,
         Cmd::Reset => CommandRequest::Reset,
-        Cmd::Run => unreachable!("handled by the caller"),
+        Cmd::Run | Cmd::Scenario { .. } => unreachable!("handled by the caller"),
     };
     let body = serde_json::to_vec(&request)?;
     let a = client::request(addr, "POST", "/api/command", Some(&body), token, timeout)?;
@@ -594,7 +693,26 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
                 let _ = reply.send(answer);
             }
 
-            // Motion.
+            // Motion. A faulted arm driver (drive fault, lost heartbeat: it latches a quick
+            // stop and refuses trajectories) ends the motion at once, with its reason, instead
+            // of after the trajectory's duration and margin.
+            let arm_fault = health
+                .get(&config.execution.arm_process)
+                .and_then(|h| h.last.as_ref())
+                .filter(|(m, _)| matches!(m.state(), Ok(HealthState::Faulted)))
+                .map(|(m, _)| m.detail.as_str().to_string());
+            if let Some(why) = &arm_fault
+                && procedure.phase().arm_moving()
+            {
+                executor.stop();
+                exploration = None;
+                let why = format!("the arm driver is faulted: {why}");
+                if procedure.phase() == Phase::Exploring {
+                    procedure.event(Event::ExplorationFailed(why));
+                } else {
+                    procedure.event(Event::ExecutionFailed(why));
+                }
+            }
             let arm_q = q_measured.then_some(q.as_slice());
             if procedure.phase() == Phase::Exploring
                 && let (Some(e), Some(g)) = (exploration.as_mut(), grid.as_mut())

@@ -1,0 +1,574 @@
+//! `operator scenario`: the whole pipeline under the supervisor on one simulated scene, the
+//! operator's two interactions scripted, the grasp judged against the scene's ground truth.
+//!
+//! 1. A private copy of `config/` in a temporary folder, with the scene put into
+//!    camera ingest's config, a pipeline name, service prefix and iceoryx2 prefix of its own
+//!    (no collision with another pipeline on the machine) and a free port for the operator.
+//! 2. `supervisor run` on that copy (the binaries beside this one; the supervisor builds
+//!    missing ones with the same profile), recording to MCAP under `recordings/`.
+//! 3. Interaction 1: the area of interest at the target object's true centre; exploration
+//!    runs until the procedure is `segmented`.
+//! 4. The scripted click: the map segment with most surface points on the target object
+//!    (fusion's points service; a segment counts when at least half its points are within
+//!    1 cm of the object's true surface).
+//! 5. Interaction 2: select it, wait for the ranked grasps, execute the best (the operator
+//!    falls back to the next when planning fails); the arm's joint states are recorded.
+//! 6. The verdict of [`operator::truth::GraspJudge`] on the recorded joint states.
+//!
+//! Stage times (`stage_ms`): `explore` from the area command to `segmented`; `segment` the
+//! scripted click (finding the target's segment in the map); `detect` from the selection to
+//! ranked candidates; `plan` from the execute command to the arm's first motion (planning,
+//! fallbacks included); `execute` from the first motion to `done`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use camera_ingest::Scene;
+use nalgebra::Point3;
+use operator::api::{CommandReply, CommandRequest};
+use operator::client;
+use operator::truth::{GraspJudge, JudgeParams, Verdict};
+use shared_types::JointState;
+use shared_types::map_service::{PointsRequest, SurfacePoint};
+use transport::service::MapClient;
+
+/// What one scenario run found.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Outcome {
+    /// The procedure reached `done` and the judge found the grasp holding the target.
+    pub success: bool,
+    /// Scene file.
+    pub scene: String,
+    /// Target object (instance name).
+    pub target: String,
+    /// View poses reached during exploration.
+    pub views: u32,
+    /// The map segment the scripted click chose.
+    pub segment: Option<u32>,
+    /// Stage durations, ms.
+    pub stage_ms: StageMs,
+    /// The procedure's last phase and detail.
+    pub phase: String,
+    /// See `phase`.
+    pub detail: String,
+    /// The ground-truth judgement (absent when nothing was executed).
+    pub verdict: Option<Verdict>,
+    /// The MCAP recording of the run (folder).
+    pub recordings: String,
+}
+
+/// See [`Outcome::stage_ms`].
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct StageMs {
+    pub explore: Option<f64>,
+    pub segment: Option<f64>,
+    pub detect: Option<f64>,
+    pub plan: Option<f64>,
+    pub execute: Option<f64>,
+}
+
+/// How a scenario runs.
+#[derive(Debug, Clone)]
+pub struct Settings {
+    /// The repository's `config/` folder (copied).
+    pub config_dir: PathBuf,
+    /// Where the recorder writes.
+    pub recordings: PathBuf,
+    /// Radius of the area of interest, m.
+    pub aoi_radius_m: f64,
+    /// Longest wait for each stage, s.
+    pub stage_timeout_s: u64,
+    /// Keep the temporary folder (configs, pipeline log) afterwards.
+    pub keep: bool,
+    /// Time between the pipeline coming up and interaction 1, s: the map integrates the
+    /// home view meanwhile, as while an operator looks at the scene before marking the area.
+    pub warmup_s: f64,
+}
+
+/// The supervisor of a scenario; stopped (SIGTERM, then SIGKILL) when dropped.
+struct Pipeline {
+    child: Child,
+    dir: PathBuf,
+    keep: bool,
+}
+
+impl Drop for Pipeline {
+    fn drop(&mut self) {
+        let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
+        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+        let deadline = Instant::now() + Duration::from_secs(15);
+        loop {
+            match self.child.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(50))
+                }
+                _ => {
+                    let _ = self.child.kill();
+                    let _ = self.child.wait();
+                    break;
+                }
+            }
+        }
+        if self.keep {
+            eprintln!(
+                "scenario: configs and pipeline log kept in {}",
+                self.dir.display()
+            );
+        } else {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        }
+    }
+}
+
+fn copy_dir(from: &Path, to: &Path) -> std::io::Result<()> {
+    std::fs::create_dir_all(to)?;
+    for e in std::fs::read_dir(from)? {
+        let e = e?;
+        let dst = to.join(e.file_name());
+        if e.file_type()?.is_dir() {
+            copy_dir(&e.path(), &dst)?;
+        } else {
+            std::fs::copy(e.path(), dst)?;
+        }
+    }
+    Ok(())
+}
+
+/// Rewrites the TOML file `path` with `edit` applied to its table.
+fn patch_toml(path: &Path, edit: impl FnOnce(&mut toml::Table)) -> anyhow::Result<()> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+    let mut t: toml::Table = text
+        .parse()
+        .with_context(|| format!("parsing {}", path.display()))?;
+    edit(&mut t);
+    std::fs::write(path, toml::to_string(&t)?)
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+fn section<'a>(t: &'a mut toml::Table, key: &str) -> &'a mut toml::Table {
+    t.entry(key.to_string())
+        .or_insert_with(|| toml::Value::Table(toml::Table::new()))
+        .as_table_mut()
+        .expect("a table")
+}
+
+fn interrupted() -> anyhow::Result<()> {
+    if transport::shutdown_requested() {
+        bail!("interrupted (SIGINT/SIGTERM): stopping the pipeline");
+    }
+    Ok(())
+}
+
+fn free_port() -> anyhow::Result<u16> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").context("finding a free port")?;
+    Ok(l.local_addr()?.port())
+}
+
+/// The supervisor binary beside this one, built with the same profile when missing.
+fn supervisor_binary() -> anyhow::Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating this binary")?;
+    let dir = exe.parent().context("this binary's folder")?;
+    let sup = dir.join("supervisor");
+    if sup.is_file() {
+        return Ok(sup);
+    }
+    let profile = match dir.file_name().and_then(|n| n.to_str()) {
+        Some("debug") => "dev".to_string(),
+        Some(p) => p.to_string(),
+        None => bail!("cannot tell the build profile of {}", exe.display()),
+    };
+    eprintln!("scenario: building the supervisor: cargo build --profile {profile} -p supervisor");
+    let ok = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()))
+        .args(["build", "--profile", &profile, "-p", "supervisor"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .status()
+        .context("running cargo")?;
+    if !ok.success() || !sup.is_file() {
+        bail!(
+            "building the supervisor failed; build it with `cargo build --profile {profile} -p supervisor`"
+        );
+    }
+    Ok(sup)
+}
+
+fn status(addr: std::net::SocketAddr) -> anyhow::Result<serde_json::Value> {
+    let a = client::request(
+        addr,
+        "GET",
+        "/api/status",
+        None,
+        None,
+        Duration::from_secs(5),
+    )?;
+    if a.status != 200 {
+        bail!("status answered {}", a.status);
+    }
+    Ok(serde_json::from_slice(&a.body)?)
+}
+
+fn command(addr: std::net::SocketAddr, req: &CommandRequest) -> anyhow::Result<CommandReply> {
+    let body = serde_json::to_vec(req)?;
+    let a = client::request(
+        addr,
+        "POST",
+        "/api/command",
+        Some(&body),
+        None,
+        Duration::from_secs(10),
+    )?;
+    let reply: CommandReply = serde_json::from_slice(&a.body)
+        .with_context(|| format!("the operator answered {}", String::from_utf8_lossy(&a.body)))?;
+    if !reply.accepted {
+        bail!("the operator refused: {}", reply.message);
+    }
+    Ok(reply)
+}
+
+fn phase_of(v: &serde_json::Value) -> (String, String) {
+    let p = &v["procedure"];
+    (
+        p["phase"].as_str().unwrap_or("?").to_string(),
+        p["detail"].as_str().unwrap_or("").to_string(),
+    )
+}
+
+/// The target's centre: the mean of its primitives' positions (world frame).
+fn target_centre(scene: &Scene, label: u16) -> [f64; 3] {
+    let ps: Vec<_> = scene
+        .primitives
+        .iter()
+        .filter(|p| p.label == label)
+        .map(|p| p.world_from_object.translation.vector)
+        .collect();
+    let c = ps.iter().sum::<nalgebra::Vector3<f64>>() / ps.len().max(1) as f64;
+    [c.x, c.y, c.z]
+}
+
+/// Runs one scenario (see the module docs).
+pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outcome> {
+    // Ctrl-C or SIGTERM ends the waits below; the pipeline is stopped on the way out.
+    transport::install_signal_handling();
+    let scene = Scene::load(scene_path)
+        .with_context(|| format!("loading the scene {}", scene_path.display()))?;
+    let names: Vec<&str> = scene
+        .instances
+        .iter()
+        .filter(|i| !i.support)
+        .map(|i| i.name.as_str())
+        .collect();
+    let label = scene.label_of(target).with_context(|| {
+        format!(
+            "{}: no object `{target}` (objects: {})",
+            scene_path.display(),
+            names.join(", ")
+        )
+    })?;
+    let robot_cfg_path = s.config_dir.join("robots/rescue_arm.toml");
+    let (robot, robot_cfg) = robot_model::load_robot_config(&robot_cfg_path, &[])
+        .with_context(|| format!("loading {}", robot_cfg_path.display()))?;
+    let judge = GraspJudge::new(&robot, &scene, JudgeParams::default())
+        .map_err(|e| anyhow::anyhow!("setting up the grasp judge: {e}"))?;
+
+    // 1. The private configuration.
+    let tag = format!(
+        "sc{}x{}",
+        std::process::id(),
+        shared_types::now_ns() % 1_000_000
+    );
+    let dir = std::env::temp_dir().join(format!("rescue-grasp-scenario-{tag}"));
+    let cfg = dir.join("config");
+    copy_dir(&s.config_dir, &cfg)
+        .with_context(|| format!("copying {} to {}", s.config_dir.display(), cfg.display()))?;
+    let scene_abs = std::fs::canonicalize(scene_path)?;
+    patch_toml(&cfg.join("pipeline.toml"), |t| {
+        let p = section(t, "pipeline");
+        p.insert(
+            "name".into(),
+            toml::Value::String(format!("scenario-{tag}")),
+        );
+        p.insert("service_prefix".into(), toml::Value::String(tag.clone()));
+        p.insert("iox_prefix".into(), toml::Value::String(format!("{tag}_")));
+    })?;
+    patch_toml(&cfg.join("camera_ingest.toml"), |t| {
+        section(t, "sim").insert(
+            "scene".into(),
+            toml::Value::String(scene_abs.display().to_string()),
+        );
+    })?;
+    let port = free_port()?;
+    let ui = Path::new(env!("CARGO_MANIFEST_DIR")).join("ui/dist");
+    patch_toml(&cfg.join("operator.toml"), |t| {
+        let srv = section(t, "server");
+        srv.insert("port".into(), toml::Value::Integer(i64::from(port)));
+        srv.insert(
+            "ui_dir".into(),
+            toml::Value::String(ui.display().to_string()),
+        );
+    })?;
+    std::fs::create_dir_all(&s.recordings)?;
+    let recordings = std::fs::canonicalize(&s.recordings)?;
+
+    // 2. The pipeline.
+    let sup = supervisor_binary()?;
+    let log = dir.join("pipeline.log");
+    let out = std::fs::File::create(&log)?;
+    let child = Command::new(&sup)
+        .arg("run")
+        .arg("--config")
+        .arg(cfg.join("pipeline.toml"))
+        .arg("--recordings")
+        .arg(&recordings)
+        .current_dir(&dir)
+        .stdin(Stdio::null())
+        .stdout(out.try_clone()?)
+        .stderr(out)
+        .spawn()
+        .with_context(|| format!("starting {}", sup.display()))?;
+    let _pipeline = Pipeline {
+        child,
+        dir: dir.clone(),
+        keep: s.keep,
+    };
+    eprintln!(
+        "scenario: pipeline `scenario-{tag}` starting (log {}), operator UI on http://127.0.0.1:{port}/",
+        log.display()
+    );
+    let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
+    let stage = Duration::from_secs(s.stage_timeout_s);
+    let mut outcome = Outcome {
+        success: false,
+        scene: scene_path.display().to_string(),
+        target: target.to_string(),
+        views: 0,
+        segment: None,
+        stage_ms: StageMs::default(),
+        phase: String::new(),
+        detail: String::new(),
+        verdict: None,
+        recordings: recordings.display().to_string(),
+    };
+    // A first build of the process binaries can take minutes: wait for the operator's API
+    // with progress, as long as the supervisor lives.
+    let started = Instant::now();
+    let mut next_note = started + Duration::from_secs(15);
+    let mut api_up: Option<Instant> = None;
+    loop {
+        interrupted()?;
+        if let Ok(v) = status(addr) {
+            let up = *api_up.get_or_insert_with(Instant::now);
+            let health = v["health"].as_array().cloned().unwrap_or_default();
+            if health.len() >= 8 && health.iter().all(|p| p["state"] == "running") {
+                break;
+            }
+            if up.elapsed() > stage {
+                let bad: Vec<String> = health
+                    .iter()
+                    .filter(|p| p["state"] != "running")
+                    .map(|p| format!("{} {} ({})", p["name"], p["state"], p["detail"]))
+                    .collect();
+                bail!(
+                    "the pipeline is not healthy {} s after start: {}; see {}",
+                    stage.as_secs(),
+                    bad.join("; "),
+                    log.display()
+                );
+            }
+        }
+        if Instant::now() > started + Duration::from_secs(1800) {
+            bail!(
+                "the pipeline did not come up in 30 min; see {}",
+                log.display()
+            );
+        }
+        if Instant::now() > next_note {
+            next_note = Instant::now() + Duration::from_secs(15);
+            eprintln!(
+                "scenario: waiting for the pipeline ({:.0} s; building binaries on first use)",
+                started.elapsed().as_secs_f64()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    eprintln!(
+        "scenario: pipeline up in {:.1} s",
+        started.elapsed().as_secs_f64()
+    );
+
+    let pipeline_cfg = transport::LoadedConfig::load(&cfg.join("pipeline.toml"))?;
+    let node = transport::create_node(
+        &pipeline_cfg.config.pipeline,
+        &format!("scenario-{}", std::process::id()),
+    )?;
+    let map = MapClient::new(&node, &pipeline_cfg.config)?;
+    let topic = pipeline_cfg
+        .config
+        .topic("joint_states")
+        .context("the pipeline has no joint_states topic")?;
+    let service = pipeline_cfg
+        .config
+        .service_name("joint_states")
+        .unwrap_or_default();
+    let joint_states =
+        transport::open_subscriber::<JointState>(&node, "joint_states", &service, topic)?;
+    let base_from_world = scene.world_from_base.inverse();
+
+    let wait_phase =
+        |want: &[&str], what: &str| -> anyhow::Result<(String, String, serde_json::Value)> {
+            let t0 = Instant::now();
+            loop {
+                let v = status(addr)?;
+                let (ph, detail) = phase_of(&v);
+                interrupted()?;
+                if want.contains(&ph.as_str()) || ph == "failed" {
+                    return Ok((ph, detail, v));
+                }
+                if t0.elapsed() > stage {
+                    bail!(
+                        "{what}: still `{ph}` ({detail}) after {} s",
+                        stage.as_secs()
+                    );
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            }
+        };
+    let finish = |mut o: Outcome, v: &serde_json::Value| {
+        let (ph, detail) = phase_of(v);
+        o.phase = ph;
+        o.detail = detail;
+        o.views = v["procedure"]["views_done"].as_u64().unwrap_or(0) as u32;
+        o
+    };
+
+    let until = Instant::now() + Duration::from_secs_f64(s.warmup_s);
+    while Instant::now() < until {
+        interrupted()?;
+        std::thread::sleep(Duration::from_millis(100));
+    }
+
+    // 3. Interaction 1.
+    let centre = target_centre(&scene, label);
+    let t0 = Instant::now();
+    command(
+        addr,
+        &CommandRequest::Aoi {
+            center: centre,
+            radius: Some(s.aoi_radius_m),
+        },
+    )?;
+    eprintln!(
+        "scenario: area of interest at [{:.3}, {:.3}, {:.3}] r {:.2} m: exploring",
+        centre[0], centre[1], centre[2], s.aoi_radius_m
+    );
+    let (ph, _, v) = wait_phase(&["segmented"], "exploration")?;
+    outcome.stage_ms.explore = Some(t0.elapsed().as_secs_f64() * 1e3);
+    if ph == "failed" {
+        return Ok(finish(outcome, &v));
+    }
+
+    // 4. The scripted click.
+    let t0 = Instant::now();
+    let mut best: Option<(u32, usize)> = None;
+    let mut pts: Vec<SurfacePoint> = Vec::new();
+    for seg in v["segments"].as_array().into_iter().flatten() {
+        let Some(id) = seg["id"].as_u64().map(|i| i as u32) else {
+            continue;
+        };
+        let req = PointsRequest {
+            segment_id: id,
+            flags: 0,
+            scene_radius_m: 0.0,
+            reserved: 0,
+        };
+        if map.points(req, Duration::from_secs(3), &mut pts).is_err() || pts.is_empty() {
+            continue;
+        }
+        let on = pts
+            .iter()
+            .filter(|p| {
+                let [x, y, z] = p.position_m.map(f64::from);
+                judge
+                    .distance_to(label, &(base_from_world * Point3::new(x, y, z)))
+                    .abs()
+                    <= 0.01
+            })
+            .count();
+        if 2 * on >= pts.len() && best.is_none_or(|(_, n)| on > n) {
+            best = Some((id, on));
+        }
+    }
+    outcome.stage_ms.segment = Some(t0.elapsed().as_secs_f64() * 1e3);
+    let Some((segment, on)) = best else {
+        outcome.detail = format!("no map segment lies on `{target}`");
+        outcome.phase = "segmented".into();
+        return Ok(outcome);
+    };
+    outcome.segment = Some(segment);
+    eprintln!("scenario: `{target}` is segment {segment} ({on} surface points on it)");
+
+    // 5. Interaction 2.
+    let t0 = Instant::now();
+    command(addr, &CommandRequest::Select { segment })?;
+    let (ph, _, v) = wait_phase(&["candidates_ready"], "grasp detection")?;
+    outcome.stage_ms.detect = Some(t0.elapsed().as_secs_f64() * 1e3);
+    if ph == "failed" || v["procedure"]["candidate_count"].as_u64() == Some(0) {
+        return Ok(finish(outcome, &v));
+    }
+    while joint_states.receive()?.is_some() {}
+    let mut samples: Vec<Vec<f64>> = Vec::new();
+    let mut q = robot_cfg
+        .home_configuration(&robot)
+        .context("the robot's home configuration")?;
+    let t0 = Instant::now();
+    command(addr, &CommandRequest::Execute { rank: 0 })?;
+    let mut moved_at: Option<Instant> = None;
+    let mut next_poll = Instant::now();
+    let v = loop {
+        while let Some(js) = joint_states.receive()? {
+            let js = js.payload();
+            let n = (js.joint_count as usize).min(shared_types::MAX_JOINTS);
+            let named = js.names[..n].iter().map(|m| m.as_str()).zip(js.position);
+            if robot.set_named_positions(named, &mut q).is_ok() {
+                if moved_at.is_none()
+                    && samples.first().is_some_and(|f: &Vec<f64>| {
+                        f.iter().zip(&q).any(|(a, b)| (a - b).abs() > 1e-3)
+                    })
+                {
+                    moved_at = Some(Instant::now());
+                }
+                samples.push(q.clone());
+            }
+        }
+        interrupted()?;
+        if Instant::now() >= next_poll {
+            next_poll = Instant::now() + Duration::from_millis(200);
+            let v = status(addr)?;
+            let (ph, detail) = phase_of(&v);
+            if ph == "done" || ph == "failed" {
+                break v;
+            }
+            if t0.elapsed() > stage {
+                bail!(
+                    "execution: still `{ph}` ({detail}) after {} s",
+                    stage.as_secs()
+                );
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let end = Instant::now();
+    if let Some(m) = moved_at {
+        outcome.stage_ms.plan = Some((m - t0).as_secs_f64() * 1e3);
+        outcome.stage_ms.execute = Some((end - m).as_secs_f64() * 1e3);
+    }
+    let mut outcome = finish(outcome, &v);
+    if moved_at.is_some() {
+        let verdict = judge.judge(label, &samples);
+        outcome.success = outcome.phase == "done" && verdict.success;
+        outcome.verdict = Some(verdict);
+    }
+    Ok(outcome)
+}

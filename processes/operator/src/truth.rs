@@ -1,0 +1,559 @@
+//! Did the executed grasp hold the object? Decided against the simulator's ground truth (the
+//! scene file the simulated camera renders) from the arm's measured joint states.
+//!
+//! The simulated drives model no contact forces (a closing finger stops where it is told, not
+//! where it meets the object), so the criterion is kinematic and conservative:
+//!
+//! 1. **Closed**: the joint state where the gripper finished closing: after the widest opening
+//!    of the execution, the first sample whose finger position is within `settle_m` of the
+//!    smallest position that follows.
+//! 2. **Contact**: each finger's inner face (sampled on a grid, in the finger link's frame)
+//!    touches the target object: the face's smallest signed distance to the object is at
+//!    most `contact_tolerance_m` (a finger that stops short holds nothing) and at least
+//!    `-max_penetration_m` (a finger that ended deep inside the object closed on something
+//!    else than its surface; the planner squeezes by `close_squeeze_m`, a few mm).
+//! 3. **Antipodal**: at each finger's contact (the face point deepest in the object) the
+//!    object's outward surface normal makes at most `friction_cone_deg` with the direction
+//!    from the object to that finger; the two fingers push along opposite directions. With
+//!    Coulomb friction `mu >= tan(cone)` such a grasp holds the object against any small
+//!    disturbance (Nguyen's force-closure condition for two soft-finger contacts, the test
+//!    GPD's labels use).
+//! 4. **Nothing else**: no other object (the support included) is within
+//!    `contact_tolerance_m` inside a finger's face, and the line between the two contacts
+//!    passes through no other object.
+//! 5. **Lifted**: after the close the hand rises by at least `min_lift_m` with the fingers
+//!    still closed (within `settle_m`): the object, held by 2-4, rises with it and leaves its
+//!    support.
+//!
+//! Meshes in the scene have no analytic signed distance and are left out (a mesh target
+//! cannot be judged: the verdict says so).
+
+use camera_ingest::Scene;
+use motion_planner::environment::SolidShape;
+use motion_planner::scene::solid_of;
+use nalgebra::{Isometry3, Point3, Vector3};
+use robot_model::Robot;
+
+/// The thresholds and the gripper's finger geometry.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct JudgeParams {
+    /// The prismatic joint of the first finger (its position is one finger's travel).
+    pub finger_joint: String,
+    /// The two finger links, with the sign of their closing axis: the finger's inner face
+    /// lies in the plane `y = 0` of its link frame and faces `-sign * y` (toward the other
+    /// finger).
+    pub finger_links: [(String, f64); 2],
+    /// The inner face's extent in the finger link frame: `x` range and `z` range, m.
+    pub face_x_m: [f64; 2],
+    /// See `face_x_m`.
+    pub face_z_m: [f64; 2],
+    /// The link whose origin's height tells the lift.
+    pub hand_link: String,
+    /// Contact when the face comes this close to the object, m.
+    pub contact_tolerance_m: f64,
+    /// Deepest a finger face may end inside the object, m.
+    pub max_penetration_m: f64,
+    /// Friction cone half-angle of the antipodal test, degrees.
+    pub friction_cone_deg: f64,
+    /// Smallest rise of the hand after the close, m.
+    pub min_lift_m: f64,
+    /// Finger position tolerance for "closed" and "still closed", m.
+    pub settle_m: f64,
+}
+
+impl Default for JudgeParams {
+    /// The default rescue arm's gripper (`config/robots/rescue_arm.urdf`: 20 x 60 mm finger
+    /// faces) and the GPD friction cone of `config/grasp_detection.toml`.
+    fn default() -> Self {
+        Self {
+            finger_joint: "finger_left_joint".into(),
+            finger_links: [
+                ("finger_left_link".into(), 1.0),
+                ("finger_right_link".into(), -1.0),
+            ],
+            face_x_m: [-0.01, 0.01],
+            face_z_m: [0.0, 0.06],
+            hand_link: "gripper_base_link".into(),
+            contact_tolerance_m: 0.003,
+            max_penetration_m: 0.008,
+            friction_cone_deg: 20.0,
+            min_lift_m: 0.05,
+            settle_m: 0.0005,
+        }
+    }
+}
+
+/// The outcome, with every measured quantity (for the scenario's report).
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Verdict {
+    /// All five conditions hold.
+    pub success: bool,
+    /// Why not (empty on success).
+    pub failures: Vec<String>,
+    /// Index of the closed sample in the joint states given.
+    pub closed_sample: Option<usize>,
+    /// Opening between the finger faces when closed, m.
+    pub closed_opening_m: Option<f64>,
+    /// Per finger: smallest signed distance of its face to the target, m.
+    pub face_distance_m: [Option<f64>; 2],
+    /// Per finger: angle between the target's normal at the contact and the direction to
+    /// the finger, degrees.
+    pub normal_angle_deg: [Option<f64>; 2],
+    /// Other objects a finger touches or the fingers enclose.
+    pub other_objects: Vec<String>,
+    /// Rise of the hand after the close with the fingers closed, m.
+    pub lift_m: Option<f64>,
+}
+
+/// One scene primitive as an analytic solid in the robot base frame.
+struct Solid {
+    label: u16,
+    object_from_base: Isometry3<f64>,
+    shape: SolidShape,
+}
+
+/// The judge of one scene and robot.
+pub struct GraspJudge<'r> {
+    robot: &'r Robot,
+    solids: Vec<Solid>,
+    names: Vec<String>,
+    mesh_labels: Vec<u16>,
+    params: JudgeParams,
+    finger_q: usize,
+    finger_links: [(usize, f64); 2],
+    hand_link: usize,
+}
+
+impl std::fmt::Debug for GraspJudge<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("GraspJudge")
+            .field("solids", &self.solids.len())
+            .field("params", &self.params)
+            .finish()
+    }
+}
+
+impl<'r> GraspJudge<'r> {
+    /// A judge for `scene` (world frame; the robot base at `scene.world_from_base`).
+    pub fn new(robot: &'r Robot, scene: &Scene, params: JudgeParams) -> Result<Self, String> {
+        let base_from_world = scene.world_from_base.inverse();
+        let mut solids = Vec::new();
+        let mut mesh_labels = Vec::new();
+        for p in &scene.primitives {
+            match solid_of(&p.shape) {
+                Some(shape) => solids.push(Solid {
+                    label: p.label,
+                    object_from_base: (base_from_world * p.world_from_object).inverse(),
+                    shape,
+                }),
+                None => mesh_labels.push(p.label),
+            }
+        }
+        let names = scene.instances.iter().map(|i| i.name.clone()).collect();
+        let joint = robot
+            .joints()
+            .iter()
+            .find(|j| j.name == params.finger_joint)
+            .ok_or_else(|| format!("the robot has no joint `{}`", params.finger_joint))?;
+        let finger_q = joint
+            .q_index
+            .ok_or_else(|| format!("joint `{}` does not move", params.finger_joint))?;
+        let link = |name: &str| robot.link_index(name).map_err(|e| e.to_string());
+        let finger_links = [
+            (link(&params.finger_links[0].0)?, params.finger_links[0].1),
+            (link(&params.finger_links[1].0)?, params.finger_links[1].1),
+        ];
+        let hand_link = link(&params.hand_link)?;
+        Ok(Self {
+            robot,
+            solids,
+            names,
+            mesh_labels,
+            params,
+            finger_q,
+            finger_links,
+            hand_link,
+        })
+    }
+
+    /// The name of instance `label`.
+    pub fn name(&self, label: u16) -> &str {
+        self.names
+            .get(usize::from(label).wrapping_sub(1))
+            .map_or("?", String::as_str)
+    }
+
+    /// The label of the instance called `name`.
+    pub fn label_of(&self, name: &str) -> Option<u16> {
+        self.names
+            .iter()
+            .position(|n| n == name)
+            .map(|i| (i + 1) as u16)
+    }
+
+    /// Signed distance of `p` (base frame) to instance `label` (min over its primitives;
+    /// infinite for a label without analytic solids).
+    pub fn distance_to(&self, label: u16, p: &Point3<f64>) -> f64 {
+        self.solids
+            .iter()
+            .filter(|s| s.label == label)
+            .map(|s| s.shape.signed_distance(&(s.object_from_base * p)))
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// The nearest other instance to `p` and its signed distance.
+    fn nearest_other(&self, label: u16, p: &Point3<f64>) -> Option<(u16, f64)> {
+        self.solids
+            .iter()
+            .filter(|s| s.label != label)
+            .map(|s| (s.label, s.shape.signed_distance(&(s.object_from_base * p))))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+    }
+
+    /// Outward unit normal of instance `label` at `p` (central differences).
+    fn normal(&self, label: u16, p: &Point3<f64>) -> Vector3<f64> {
+        let h = 1e-4;
+        let d =
+            |v: Vector3<f64>| self.distance_to(label, &(p + v)) - self.distance_to(label, &(p - v));
+        let g = Vector3::new(
+            d(Vector3::x() * h),
+            d(Vector3::y() * h),
+            d(Vector3::z() * h),
+        );
+        g.try_normalize(1e-12).unwrap_or_else(Vector3::z)
+    }
+
+    /// Judges the execution given by `samples` (measured joint positions, robot joint order,
+    /// in time order; mimic joints are applied here) on instance `target`.
+    pub fn judge(&self, target: u16, samples: &[Vec<f64>]) -> Verdict {
+        let mut v = Verdict {
+            success: false,
+            failures: Vec::new(),
+            closed_sample: None,
+            closed_opening_m: None,
+            face_distance_m: [None; 2],
+            normal_angle_deg: [None; 2],
+            other_objects: Vec::new(),
+            lift_m: None,
+        };
+        if self.mesh_labels.contains(&target) || !self.solids.iter().any(|s| s.label == target) {
+            v.failures.push(format!(
+                "`{}` has no analytic shape to judge",
+                self.name(target)
+            ));
+            return v;
+        }
+        let p = &self.params;
+        let mut qs: Vec<Vec<f64>> = samples.to_vec();
+        for q in &mut qs {
+            if self.robot.apply_mimic(q).is_err() {
+                v.failures
+                    .push("a joint state does not fit the robot".into());
+                return v;
+            }
+        }
+        let finger: Vec<f64> = qs.iter().map(|q| q[self.finger_q]).collect();
+        let Some(peak) = (0..finger.len()).max_by(|&a, &b| finger[a].total_cmp(&finger[b])) else {
+            v.failures.push("no joint states recorded".into());
+            return v;
+        };
+        let lowest = finger[peak..].iter().copied().fold(f64::INFINITY, f64::min);
+        let Some(closed) = (peak..finger.len()).find(|&i| finger[i] <= lowest + p.settle_m) else {
+            v.failures.push("the gripper never closed".into());
+            return v;
+        };
+        if finger[peak] - lowest < p.settle_m {
+            v.failures.push("the gripper never closed".into());
+            return v;
+        }
+        v.closed_sample = Some(closed);
+        v.closed_opening_m = Some(2.0 * finger[closed]);
+        let Ok(poses) = self.robot.forward_kinematics(&qs[closed]) else {
+            v.failures.push("forward kinematics failed".into());
+            return v;
+        };
+
+        // 2-4 at the closed configuration.
+        let mut contacts = [Point3::origin(); 2];
+        let mut others = std::collections::BTreeSet::new();
+        for (k, &(link, sign)) in self.finger_links.iter().enumerate() {
+            let pose = poses[link];
+            const N: usize = 9;
+            let mut face = Vec::with_capacity(N * N);
+            for i in 0..N {
+                for j in 0..N {
+                    let x =
+                        p.face_x_m[0] + (p.face_x_m[1] - p.face_x_m[0]) * i as f64 / (N - 1) as f64;
+                    let z =
+                        p.face_z_m[0] + (p.face_z_m[1] - p.face_z_m[0]) * j as f64 / (N - 1) as f64;
+                    let pt = pose * Point3::new(x, 0.0, z);
+                    face.push((self.distance_to(target, &pt), pt));
+                    if let Some((l, od)) = self.nearest_other(target, &pt)
+                        && od < -p.contact_tolerance_m
+                    {
+                        others.insert(l);
+                    }
+                }
+            }
+            let best = face.iter().map(|f| f.0).fold(f64::INFINITY, f64::min);
+            // The contact: the centre of the face points as deep as the deepest (within
+            // half a millimetre; a flat face on a flat side touches all over).
+            let deep: Vec<&Point3<f64>> = face
+                .iter()
+                .filter(|f| f.0 <= best + 0.0005)
+                .map(|f| &f.1)
+                .collect();
+            let best_pt = Point3::from(
+                deep.iter().map(|p| p.coords).sum::<Vector3<f64>>() / deep.len().max(1) as f64,
+            );
+            contacts[k] = best_pt;
+            v.face_distance_m[k] = Some(best);
+            if best > p.contact_tolerance_m {
+                v.failures.push(format!(
+                    "finger {k} stops {:.1} mm short of `{}`",
+                    best * 1e3,
+                    self.name(target)
+                ));
+            } else if best < -p.max_penetration_m {
+                v.failures.push(format!(
+                    "finger {k} ends {:.1} mm inside `{}`",
+                    -best * 1e3,
+                    self.name(target)
+                ));
+            }
+            // The direction from the object to this finger: the finger's closing axis
+            // reversed (the face pushes along -sign * y).
+            let to_finger = pose.rotation * (Vector3::y() * sign);
+            let n = self.normal(target, &best_pt);
+            let angle = n.dot(&to_finger).clamp(-1.0, 1.0).acos().to_degrees();
+            v.normal_angle_deg[k] = Some(angle);
+            if angle > p.friction_cone_deg {
+                v.failures.push(format!(
+                    "finger {k}: the surface normal is {angle:.1} deg off the closing axis (cone {:.0} deg)",
+                    p.friction_cone_deg
+                ));
+            }
+        }
+        const M: usize = 16;
+        for i in 1..M {
+            let t = i as f64 / M as f64;
+            let pt = contacts[0] + (contacts[1] - contacts[0]) * t;
+            if let Some((l, od)) = self.nearest_other(target, &pt)
+                && od < 0.0
+            {
+                others.insert(l);
+            }
+        }
+        v.other_objects = others.iter().map(|&l| self.name(l).to_string()).collect();
+        if !v.other_objects.is_empty() {
+            v.failures.push(format!(
+                "the fingers also hold {}",
+                v.other_objects.join(", ")
+            ));
+        }
+
+        // 5: the rise with the fingers still closed.
+        let z0 = poses[self.hand_link].translation.z;
+        let mut rise = 0.0f64;
+        for q in qs[closed..].iter() {
+            if q[self.finger_q] > finger[closed] + p.settle_m {
+                break;
+            }
+            if let Ok(l) = self.robot.forward_kinematics(q) {
+                rise = rise.max(l[self.hand_link].translation.z - z0);
+            }
+        }
+        v.lift_m = Some(rise);
+        if rise < p.min_lift_m {
+            v.failures.push(format!(
+                "lifted {:.0} mm with the fingers closed (at least {:.0} mm needed)",
+                rise * 1e3,
+                p.min_lift_m * 1e3
+            ));
+        }
+        v.success = v.failures.is_empty();
+        v
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::{Path, PathBuf};
+
+    fn robot() -> (Robot, Vec<f64>) {
+        let path =
+            PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/robots/rescue_arm.toml");
+        let (robot, cfg) = robot_model::load_robot_config(&path, &[]).unwrap();
+        let home = cfg.home_configuration(&robot).unwrap();
+        (robot, home)
+    }
+
+    fn with_fingers(robot: &Robot, q: &[f64], f: f64) -> Vec<f64> {
+        let mut q = q.to_vec();
+        let i = robot
+            .joints()
+            .iter()
+            .find(|j| j.name == "finger_left_joint")
+            .and_then(|j| j.q_index)
+            .unwrap();
+        q[i] = f;
+        robot.apply_mimic(&mut q).unwrap();
+        q
+    }
+
+    /// A scene with one box between the fingers at `q` (centred on the finger faces, turned
+    /// by `yaw_deg` about the hand's finger axis), `width` m wide along the closing axis, and
+    /// a ground plane 0.5 m below the base.
+    fn scene_around(robot: &Robot, q: &[f64], width: f64, turn_deg: f64) -> Scene {
+        parse(&scene_text(robot, q, width, turn_deg, ""))
+    }
+
+    fn parse(text: &str) -> Scene {
+        Scene::from_toml_str(text, Path::new("t.toml")).unwrap()
+    }
+
+    /// [`scene_around`]'s file; `extra` is a box `extra_size` at the block's centre.
+    fn scene_text(robot: &Robot, q: &[f64], width: f64, turn_deg: f64, extra: &str) -> String {
+        let poses = robot.forward_kinematics(q).unwrap();
+        let l = poses[robot.link_index("finger_left_link").unwrap()];
+        let r = poses[robot.link_index("finger_right_link").unwrap()];
+        let centre = nalgebra::center(
+            &(l * Point3::new(0.0, 0.0, 0.03)),
+            &(r * Point3::new(0.0, 0.0, 0.03)),
+        );
+        let hand = poses[robot.link_index("gripper_base_link").unwrap()].rotation
+            * nalgebra::UnitQuaternion::from_axis_angle(&Vector3::z_axis(), turn_deg.to_radians());
+        let (roll, pitch, yaw) = hand.euler_angles();
+        let text = format!(
+            "[scene]\nname = \"t\"\n\
+             [[objects]]\nname = \"ground\"\nshape = \"plane\"\nsupport = true\nextent_m = [3.0, 3.0]\n\
+             pose = {{ position_m = [0.5, 0.0, -0.5] }}\n\
+             [[objects]]\nname = \"block\"\nshape = \"box\"\nsize_m = [0.04, {width}, 0.1]\n\
+             pose = {{ position_m = [{x}, {y}, {z}], rpy_deg = [{}, {}, {}] }}\n{extra}",
+            roll.to_degrees(),
+            pitch.to_degrees(),
+            yaw.to_degrees(),
+            x = centre.x,
+            y = centre.y,
+            z = centre.z,
+        );
+        text.replace(
+            "CENTRE",
+            &format!("[{}, {}, {}]", centre.x, centre.y, centre.z),
+        )
+    }
+
+    /// A configuration with the hand `rise` m higher than at `q` or more (shoulder pitch).
+    fn lifted(robot: &Robot, q: &[f64]) -> Vec<f64> {
+        let hand = robot.link_index("gripper_base_link").unwrap();
+        let z = |q: &[f64]| robot.forward_kinematics(q).unwrap()[hand].translation.z;
+        let i = robot
+            .joints()
+            .iter()
+            .find(|j| j.name == "shoulder_pitch_joint")
+            .and_then(|j| j.q_index)
+            .unwrap();
+        for d in [-0.15, 0.15] {
+            let mut up = q.to_vec();
+            up[i] += d;
+            if z(&up) > z(q) + 0.06 {
+                return up;
+            }
+        }
+        panic!("no lifting shoulder motion");
+    }
+
+    #[test]
+    fn an_antipodal_closed_lifted_grasp_succeeds() {
+        let (robot, home) = robot();
+        let closed = with_fingers(&robot, &home, 0.025);
+        // 1 mm of squeeze on each side.
+        let scene = scene_around(&robot, &closed, 0.052, 0.0);
+        let judge = GraspJudge::new(&robot, &scene, JudgeParams::default()).unwrap();
+        let block = judge.label_of("block").unwrap();
+        let samples = vec![
+            with_fingers(&robot, &home, 0.04),
+            with_fingers(&robot, &home, 0.03),
+            closed.clone(),
+            closed.clone(),
+            lifted(&robot, &closed),
+        ];
+        let v = judge.judge(block, &samples);
+        assert!(v.success, "{v:?}");
+        assert_eq!(v.closed_sample, Some(2));
+        assert!((v.closed_opening_m.unwrap() - 0.05).abs() < 1e-12);
+        for k in 0..2 {
+            assert!(
+                (v.face_distance_m[k].unwrap() + 0.001).abs() < 1e-6,
+                "{v:?}"
+            );
+            assert!(v.normal_angle_deg[k].unwrap() < 1e-3, "{v:?}");
+        }
+        assert!(v.lift_m.unwrap() > 0.06);
+        assert!(v.other_objects.is_empty());
+    }
+
+    #[test]
+    fn each_condition_fails_on_its_own() {
+        let (robot, home) = robot();
+        let closed = with_fingers(&robot, &home, 0.025);
+        let up = lifted(&robot, &closed);
+        let open = with_fingers(&robot, &home, 0.04);
+        let run = |scene: &Scene, samples: &[Vec<f64>]| {
+            let judge = GraspJudge::new(&robot, scene, JudgeParams::default()).unwrap();
+            judge.judge(judge.label_of("block").unwrap(), samples)
+        };
+        let good = [open.clone(), closed.clone(), up.clone()];
+        // Too narrow: the fingers close on air.
+        let v = run(&scene_around(&robot, &closed, 0.03, 0.0), &good);
+        assert!(!v.success);
+        assert!(v.failures.iter().all(|f| f.contains("short of")), "{v:?}");
+        // Much wider than the closed hand: the fingers ended deep inside.
+        let v = run(&scene_around(&robot, &closed, 0.08, 0.0), &good);
+        assert!(v.failures.iter().any(|f| f.contains("inside")), "{v:?}");
+        // Turned by 40 degrees about the finger axis: the faces meet edges at a slant.
+        let v = run(&scene_around(&robot, &closed, 0.052, 40.0), &good);
+        assert!(
+            v.failures
+                .iter()
+                .any(|f| f.contains("off the closing axis")),
+            "{v:?}"
+        );
+        // Not lifted.
+        let v = run(
+            &scene_around(&robot, &closed, 0.052, 0.0),
+            &[open.clone(), closed.clone(), closed.clone()],
+        );
+        assert_eq!(v.failures.len(), 1, "{v:?}");
+        assert!(v.failures[0].contains("lifted 0 mm"), "{v:?}");
+        // Opened again before the lift: the lift does not count.
+        let reopened = with_fingers(&robot, &up, 0.03);
+        let v = run(
+            &scene_around(&robot, &closed, 0.052, 0.0),
+            &[open.clone(), closed.clone(), reopened],
+        );
+        assert!(v.failures.iter().any(|f| f.contains("lifted")), "{v:?}");
+        // A stone between the fingers (inside the block, on the line between the contacts).
+        let stone = "[[objects]]\nname = \"stone\"\nshape = \"sphere\"\nradius_m = 0.005\n\
+                     pose = { position_m = CENTRE }\n";
+        let v = run(
+            &parse(&scene_text(&robot, &closed, 0.052, 0.0, stone)),
+            &good,
+        );
+        assert_eq!(v.other_objects, vec!["stone".to_string()], "{v:?}");
+        assert!(
+            v.failures.iter().any(|f| f.contains("also hold stone")),
+            "{v:?}"
+        );
+        // Never closed.
+        let v = run(
+            &scene_around(&robot, &closed, 0.052, 0.0),
+            &[open.clone(), open],
+        );
+        assert!(
+            v.failures.iter().any(|f| f.contains("never closed")),
+            "{v:?}"
+        );
+    }
+}
