@@ -114,11 +114,19 @@ enum Cmd {
     /// Exit code 0 when the grasp succeeded, 3 when it did not, 1 on an error.
     Scenario {
         /// Scene file (config/scenes/*.toml format).
-        #[arg(long)]
-        scene: PathBuf,
+        #[arg(long, required_unless_present = "batch")]
+        scene: Option<PathBuf>,
         /// The object to grasp (an instance name of the scene).
-        #[arg(long)]
-        target: String,
+        #[arg(long, required_unless_present = "batch")]
+        target: Option<String>,
+        /// Run N random cluttered scenes instead (5 to 10 objects drawn from pipes, boxes,
+        /// cylinders, rope-like chains and tape rolls; a random target each); the last line
+        /// is `{"success_rate":..,"results":[..]}`. The scene files are kept.
+        #[arg(long, conflicts_with_all = ["scene", "target"])]
+        batch: Option<usize>,
+        /// Seed of the first random scene (scene i uses seed + i).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
         /// Print only the JSON line on stdout (progress stays on stderr).
         #[arg(long)]
         json: bool,
@@ -162,6 +170,8 @@ fn main() -> ExitCode {
             Cmd::Scenario {
                 scene,
                 target,
+                batch,
+                seed,
                 json,
                 config_dir,
                 recordings,
@@ -177,6 +187,14 @@ fn main() -> ExitCode {
                     stage_timeout_s: stage_timeout,
                     keep,
                     warmup_s: warmup,
+                };
+                if let Some(n) = batch {
+                    let b = scenario::run_batch(n, seed, &settings)?;
+                    println!("{}", serde_json::to_string(&b)?);
+                    return Ok(ExitCode::SUCCESS);
+                }
+                let (Some(scene), Some(target)) = (scene, target) else {
+                    anyhow::bail!("--scene and --target are needed (or --batch N)");
                 };
                 let o = scenario::run(&scene, &target, &settings)?;
                 if !json {

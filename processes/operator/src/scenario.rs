@@ -572,3 +572,256 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
     }
     Ok(outcome)
 }
+
+/// The result of `--batch`.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct Batch {
+    /// Share of the scenes whose grasp succeeded (an error counts as a failure).
+    pub success_rate: f64,
+    /// Scenes run.
+    pub scenes: usize,
+    /// Seed of the first scene.
+    pub seed: u64,
+    /// Folder of the generated scene files.
+    pub scene_dir: String,
+    /// Per scene: its outcome, or the error that stopped it.
+    pub results: Vec<serde_json::Value>,
+}
+
+/// Runs `n` random scenes (seeds `seed..seed + n`), one pipeline each.
+pub fn run_batch(n: usize, seed: u64, s: &Settings) -> anyhow::Result<Batch> {
+    let dir =
+        std::env::temp_dir().join(format!("rescue-grasp-batch-{seed}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir)?;
+    let mut results = Vec::new();
+    let mut ok = 0usize;
+    for i in 0..n {
+        let k = seed + i as u64;
+        let (text, target) = random_scene(k);
+        let path = dir.join(format!("random-{k}.toml"));
+        std::fs::write(&path, text)?;
+        eprintln!("batch: scene {}/{n} (seed {k}), target `{target}`", i + 1);
+        match run(&path, &target, s) {
+            Ok(o) => {
+                eprintln!(
+                    "batch: seed {k}: {} ({}: {})",
+                    if o.success { "SUCCESS" } else { "FAILED" },
+                    o.phase,
+                    o.detail
+                );
+                ok += usize::from(o.success);
+                results.push(serde_json::to_value(&o)?);
+            }
+            Err(e) => {
+                interrupted()?;
+                eprintln!("batch: seed {k}: error: {e:#}");
+                results.push(serde_json::json!({
+                    "success": false, "scene": path.display().to_string(),
+                    "target": target, "error": format!("{e:#}"),
+                }));
+            }
+        }
+    }
+    Ok(Batch {
+        success_rate: if n == 0 { 0.0 } else { ok as f64 / n as f64 },
+        scenes: n,
+        seed,
+        scene_dir: dir.display().to_string(),
+        results,
+    })
+}
+
+/// One random cluttered scene for `--batch`: 5 to 10 objects drawn from pipes (lying, hollow),
+/// boxes, upright cylinders, rope-like capsule chains and tape rolls (tori) on flat ground,
+/// placed without overlap 0.4-0.8 m in front of the robot; the target is one of them,
+/// drawn too. Returns the scene file's text and the target's name.
+pub fn random_scene(seed: u64) -> (String, String) {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    let mut uniform = |a: f64, b: f64| rng.random_range(a..b);
+    let n = 5 + (uniform(0.0, 6.0) as usize).min(5);
+    let mut text = format!(
+        "# Random clutter, seed {seed} (operator scenario --batch).\n[scene]\nname = \"random-{seed}\"\n\
+         description = \"{n} random objects on flat ground\"\n\n\
+         [[objects]]\nname = \"ground\"\nshape = \"plane\"\nsupport = true\nsurface = \"matte\"\n\
+         extent_m = [2.0, 2.0]\npose = {{ position_m = [0.6, 0.0, 0.0] }}\n"
+    );
+    let mut placed: Vec<(f64, f64, f64)> = Vec::new();
+    let mut names = Vec::new();
+    let mut i = 0;
+    while names.len() < n && i < 100 {
+        i += 1;
+        let kind = (uniform(0.0, 5.0) as usize).min(4);
+        // Footprint radius of the object (for placement) and its TOML body.
+        let yaw = uniform(0.0, 180.0);
+        let (r, name, body) = match kind {
+            0 => {
+                let radius = uniform(0.02, 0.04);
+                let length = uniform(0.15, 0.3);
+                (
+                    0.5 * length,
+                    format!("pipe_{i}"),
+                    format!(
+                        "shape = \"cylinder\"\nsurface = \"matte\"\nradius_m = {radius:.4}\n\
+                         inner_radius_m = {:.4}\nlength_m = {length:.3}\n\
+                         pose = {{ position_m = [X, Y, {radius:.4}], rpy_deg = [90.0, 0.0, {yaw:.1}] }}\n",
+                        radius * 0.8
+                    ),
+                )
+            }
+            1 => {
+                let (a, b, c) = (uniform(0.1, 0.2), uniform(0.04, 0.07), uniform(0.04, 0.08));
+                (
+                    0.5 * (a * a + b * b).sqrt(),
+                    format!("box_{i}"),
+                    format!(
+                        "shape = \"box\"\nsurface = \"matte\"\nsize_m = [{a:.3}, {b:.3}, {c:.3}]\n\
+                         pose = {{ position_m = [X, Y, {:.4}], rpy_deg = [0.0, 0.0, {yaw:.1}] }}\n",
+                        0.5 * c
+                    ),
+                )
+            }
+            2 => {
+                let radius = uniform(0.025, 0.04);
+                let length = uniform(0.08, 0.16);
+                (
+                    radius,
+                    format!("cylinder_{i}"),
+                    format!(
+                        "shape = \"cylinder\"\nsurface = \"matte\"\nradius_m = {radius:.4}\nlength_m = {length:.3}\n\
+                         pose = {{ position_m = [X, Y, {:.4}] }}\n",
+                        0.5 * length
+                    ),
+                )
+            }
+            3 => {
+                let radius = uniform(0.008, 0.015);
+                let len = uniform(0.2, 0.3);
+                let a = yaw.to_radians();
+                let pts: Vec<String> = (0..6)
+                    .map(|k| {
+                        let t = k as f64 / 5.0 - 0.5;
+                        let wig = 0.02 * (k as f64 * 1.7).sin();
+                        format!(
+                            "[DX{:.4}, DY{:.4}, {radius:.4}]",
+                            t * len * a.cos() - wig * a.sin(),
+                            t * len * a.sin() + wig * a.cos()
+                        )
+                    })
+                    .collect();
+                (
+                    0.5 * len,
+                    format!("rope_{i}"),
+                    format!(
+                        "shape = \"capsule_chain\"\nsurface = \"dark\"\nradius_m = {radius:.4}\npoints_m = [{}]\n",
+                        pts.join(", ")
+                    ),
+                )
+            }
+            _ => {
+                let minor = uniform(0.012, 0.02);
+                let major = uniform(0.035, 0.05);
+                (
+                    major + minor,
+                    format!("tape_roll_{i}"),
+                    format!(
+                        "shape = \"torus\"\nsurface = \"specular\"\nmajor_radius_m = {major:.4}\n\
+                         minor_radius_m = {minor:.4}\npose = {{ position_m = [X, Y, {minor:.4}] }}\n"
+                    ),
+                )
+            }
+        };
+        // Rejection sampling of a free spot.
+        let mut spot = None;
+        for _ in 0..200 {
+            let (x, y) = (uniform(0.4, 0.8), uniform(-0.35, 0.35));
+            if placed
+                .iter()
+                .all(|&(px, py, pr)| ((x - px).powi(2) + (y - py).powi(2)).sqrt() > r + pr + 0.02)
+            {
+                spot = Some((x, y));
+                break;
+            }
+        }
+        let Some((x, y)) = spot else { continue };
+        placed.push((x, y, r));
+        let body = body
+            .replace("X,", &format!("{x:.4},"))
+            .replace("Y,", &format!("{y:.4},"));
+        // Rope points are relative to the spot.
+        let body = replace_offsets(&body, x, y);
+        text.push_str(&format!("\n[[objects]]\nname = \"{name}\"\n{body}"));
+        names.push(name);
+    }
+    let target = names[(uniform(0.0, names.len() as f64) as usize).min(names.len() - 1)].clone();
+    (text, target)
+}
+
+/// `DX<v>` -> `x + v`, `DY<v>` -> `y + v` (the rope's points around its spot).
+fn replace_offsets(body: &str, x: f64, y: f64) -> String {
+    let mut out = String::with_capacity(body.len());
+    let mut rest = body;
+    while let Some(i) = rest.find(['D']) {
+        let (head, tail) = rest.split_at(i);
+        out.push_str(head);
+        let base = match tail.as_bytes().get(1) {
+            Some(b'X') => Some(x),
+            Some(b'Y') => Some(y),
+            _ => None,
+        };
+        match base {
+            Some(b) => {
+                let num_end = tail[2..].find([',', ']']).map_or(tail.len(), |k| k + 2);
+                let v: f64 = tail[2..num_end].trim().parse().unwrap_or(0.0);
+                out.push_str(&format!("{:.4}", b + v));
+                rest = &tail[num_end..];
+            }
+            None => {
+                out.push('D');
+                rest = &tail[1..];
+            }
+        }
+    }
+    out.push_str(rest);
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn random_scenes_are_valid_reproducible_and_hold_their_target() {
+        for seed in 0..40 {
+            let (text, target) = random_scene(seed);
+            assert_eq!(random_scene(seed), (text.clone(), target.clone()));
+            let scene = Scene::from_toml_str(&text, Path::new("random.toml"))
+                .unwrap_or_else(|e| panic!("seed {seed}: {e}\n{text}"));
+            let objects = scene.instances.iter().filter(|i| !i.support).count();
+            assert!(
+                (5..=10).contains(&objects),
+                "seed {seed}: {objects} objects"
+            );
+            let label = scene.label_of(&target).expect("target in the scene");
+            assert!(!scene.instances[usize::from(label) - 1].support);
+            // Every object stands on the ground inside the work area.
+            for p in scene.primitives.iter().filter(|p| p.label != 1) {
+                let pts: Vec<[f64; 3]> = match &p.shape {
+                    camera_ingest::scene::Shape::CapsuleChain { points_m, .. } => points_m.clone(),
+                    _ => {
+                        let t = p.world_from_object.translation.vector;
+                        vec![[t.x, t.y, t.z]]
+                    }
+                };
+                for [x, y, z] in pts {
+                    assert!(
+                        (0.25..0.95).contains(&x) && y.abs() < 0.5 && (0.0..0.1).contains(&z),
+                        "seed {seed}: {} at {x} {y} {z}",
+                        p.name
+                    );
+                }
+            }
+        }
+        assert_ne!(random_scene(1).0, random_scene(2).0);
+    }
+}
