@@ -266,6 +266,7 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                     detect_ms = result.detect_ms,
                     validate_ms = result.validate_ms,
                     rejections = ?result.rejections,
+                    detection = ?result.detect_stats,
                     "grasps ranked"
                 );
                 rt.set_state(HealthState::Running, &detail);

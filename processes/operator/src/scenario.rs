@@ -92,6 +92,9 @@ struct Pipeline {
     child: Child,
     dir: PathBuf,
     keep: bool,
+    /// Files the instance leaves on purpose (fusion's crash-surviving map pool in
+    /// /dev/shm), removed once the pipeline has stopped.
+    residue: Vec<PathBuf>,
 }
 
 impl Drop for Pipeline {
@@ -111,6 +114,9 @@ impl Drop for Pipeline {
                     break;
                 }
             }
+        }
+        for f in &self.residue {
+            let _ = std::fs::remove_file(f);
         }
         if self.keep {
             eprintln!(
@@ -312,6 +318,21 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
     std::fs::create_dir_all(&s.recordings)?;
     let recordings = std::fs::canonicalize(&s.recordings)?;
 
+    // Fusion's map pool of this instance (see fusion's `pool_path`), unless the copied
+    // fusion.toml names another one.
+    let fusion_pool = std::fs::read_to_string(cfg.join("fusion.toml"))
+        .ok()
+        .and_then(|t| t.parse::<toml::Table>().ok())
+        .and_then(|t| {
+            t.get("persistence")
+                .and_then(|p| p.get("path"))
+                .and_then(|p| p.as_str())
+                .map(PathBuf::from)
+        })
+        .unwrap_or_else(|| {
+            PathBuf::from(format!("/dev/shm/rescue-grasp-fusion-scenario-{tag}.pool"))
+        });
+
     // 2. The pipeline.
     let sup = supervisor_binary()?;
     let log = dir.join("pipeline.log");
@@ -332,6 +353,7 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
         child,
         dir: dir.clone(),
         keep: s.keep,
+        residue: vec![fusion_pool],
     };
     eprintln!(
         "scenario: pipeline `scenario-{tag}` starting (log {}), operator UI on http://127.0.0.1:{port}/",
