@@ -9,14 +9,15 @@
 //! points in the slab `|z| ≤ hand_height / 2` can touch the hand. Finger placements shift the
 //! open hand along `y` with the sample between the fingers; the hand is pushed along
 //! `approach` as deep as it goes (fingertips at most `hand_depth` past the first surface point
-//! between the fingers, never into a point in front of a finger), with at least `init_bite`
-//! of the object between the fingers and the sample inside the hand. A parallel gripper closes
+//! between the fingers, never into a point in front of a finger, and `clearance` short of any
+//! point of another object between the fingers: the support under the object, a neighbour),
+//! with at least `init_bite` of the object between the fingers and the sample inside the hand. A parallel gripper closes
 //! symmetrically, so a hand that fits is re-centred on the contacts and checked again.
 //!
 //! Rejected: a finger or the hand body (`palm_*`: its box behind the fingers, wider and
 //! higher than them; conservatively, any point in front of its face) would hit a scene point
-//! (segment or not); a point of
-//! another object lies between the fingers (the hand would grasp it too); the contact regions
+//! (segment or not); the hand cannot get `init_bite` of the object between its fingers before
+//! it would reach another object's point there (it would grasp that too); the contact regions
 //! (points of the segment within `contact_band` of each finger's contact) do not each hold
 //! `min_viable` points whose normal lies inside the friction cone about the closing axis
 //! (unsigned: `|n · closing| ≥ cos(cone)`, since a single view gives no reliable inside/outside).
@@ -487,15 +488,16 @@ pub fn detect_oriented(
                     yc - hand.palm_width / 2.0 - clr,
                     yc + hand.palm_width / 2.0 + clr,
                 );
+                // Another object between the fingers (the support under the object, the band
+                // of its base that segmentation gave to the support, a neighbour) stops the
+                // hand before it: the fingertips close clear of it, on the object alone.
+                let foreign = bins.min(&bins.min_foreign, lo + clr, hi - clr);
                 let t = (x_front_all + hd - clr)
                     .min(fingers - clr)
-                    .min(palm + hd - clr);
+                    .min(palm + hd - clr)
+                    .min(foreign - clr);
                 let t_min = (x_front + hand.init_bite).max(0.0);
                 if t < t_min {
-                    return None;
-                }
-                // Another object between the fingers, within reach: it would be grasped too.
-                if bins.min(&bins.min_foreign, lo + clr, hi - clr) <= t {
                     return None;
                 }
                 Some(Hand { t, x_front })

@@ -242,13 +242,25 @@ fn phase_of(v: &serde_json::Value) -> (String, String) {
     )
 }
 
-/// The target's centre: the mean of its primitives' positions (world frame).
+/// The target's centre: the mean of its primitives' positions (world frame; a capsule
+/// chain's position is the mean of its points).
 fn target_centre(scene: &Scene, label: u16) -> [f64; 3] {
     let ps: Vec<_> = scene
         .primitives
         .iter()
         .filter(|p| p.label == label)
-        .map(|p| p.world_from_object.translation.vector)
+        .map(|p| match &p.shape {
+            camera_ingest::scene::Shape::CapsuleChain { points_m, .. } if !points_m.is_empty() => {
+                let m = points_m
+                    .iter()
+                    .map(|q| nalgebra::Vector3::new(q[0], q[1], q[2]))
+                    .sum::<nalgebra::Vector3<f64>>()
+                    / points_m.len() as f64;
+                p.world_from_object * nalgebra::Point3::from(m)
+            }
+            _ => nalgebra::Point3::from(p.world_from_object.translation.vector),
+        }
+        .coords)
         .collect();
     let c = ps.iter().sum::<nalgebra::Vector3<f64>>() / ps.len().max(1) as f64;
     [c.x, c.y, c.z]
