@@ -47,6 +47,8 @@ pub struct Outcome {
     pub views: u32,
     /// The map segment the scripted click chose.
     pub segment: Option<u32>,
+    /// Share of that segment's map normals pointing out of the true object.
+    pub normals_outward: Option<f64>,
     /// Stage durations, ms.
     pub stage_ms: StageMs,
     /// The procedure's last phase and detail.
@@ -379,6 +381,7 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
         target: target.to_string(),
         views: 0,
         segment: None,
+        normals_outward: None,
         stage_ms: StageMs::default(),
         phase: String::new(),
         detail: String::new(),
@@ -505,7 +508,7 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
 
     // 4. The scripted click.
     let t0 = Instant::now();
-    let mut best: Option<(u32, usize)> = None;
+    let mut best: Option<(u32, usize, f64)> = None;
     let mut pts: Vec<SurfacePoint> = Vec::new();
     for seg in v["segments"].as_array().into_iter().flatten() {
         let Some(id) = seg["id"].as_u64().map(|i| i as u32) else {
@@ -530,18 +533,35 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
                     <= 0.01
             })
             .count();
-        if 2 * on >= pts.len() && best.is_none_or(|(_, n)| on > n) {
-            best = Some((id, on));
+        if 2 * on >= pts.len() && best.is_none_or(|(_, n, _)| on > n) {
+            // How many of the map's normals point out of the true object (a check of the
+            // map, printed with the choice).
+            let agree = pts
+                .iter()
+                .filter(|p| {
+                    let [x, y, z] = p.position_m.map(f64::from);
+                    let [nx, ny, nz] = p.normal.map(f64::from);
+                    let q = base_from_world * Point3::new(x, y, z);
+                    let n = base_from_world.rotation * nalgebra::Vector3::new(nx, ny, nz);
+                    judge.normal(label, &q).dot(&n) > 0.0
+                })
+                .count();
+            best = Some((id, on, agree as f64 / pts.len() as f64));
         }
     }
     outcome.stage_ms.segment = Some(t0.elapsed().as_secs_f64() * 1e3);
-    let Some((segment, on)) = best else {
+    let Some((segment, on, agree)) = best else {
         outcome.detail = format!("no map segment lies on `{target}`");
         outcome.phase = "segmented".into();
         return Ok(outcome);
     };
     outcome.segment = Some(segment);
-    eprintln!("scenario: `{target}` is segment {segment} ({on} surface points on it)");
+    eprintln!(
+        "scenario: `{target}` is segment {segment} ({on} surface points on it, {:.0} % of its \
+         map normals point out of the true object)",
+        agree * 100.0
+    );
+    outcome.normals_outward = Some(agree);
 
     // 5. Interaction 2.
     let t0 = Instant::now();

@@ -211,7 +211,7 @@ impl<'r> GraspJudge<'r> {
     }
 
     /// Outward unit normal of instance `label` at `p` (central differences).
-    fn normal(&self, label: u16, p: &Point3<f64>) -> Vector3<f64> {
+    pub fn normal(&self, label: u16, p: &Point3<f64>) -> Vector3<f64> {
         let h = 1e-4;
         let d =
             |v: Vector3<f64>| self.distance_to(label, &(p + v)) - self.distance_to(label, &(p - v));
