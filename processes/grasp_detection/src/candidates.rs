@@ -284,10 +284,11 @@ pub fn detect_oriented(
     stats.scene_points = coll.len();
     let nn_grid = Grid::new(&seg, params.nn_radius);
     let normals = oriented_normals(&seg, &nn_grid, params.nn_radius, orientation);
-    // A collision point is the segment's own when a segment point is within one voxel.
+    // A collision point is the segment's own when a segment point is within `own_radius`.
+    let own = params.own_radius.max(params.voxel_size);
     let foreign: Vec<bool> = coll
         .iter()
-        .map(|p| !nn_grid.any_within(&seg, p, params.voxel_size))
+        .map(|p| !nn_grid.any_within(&seg, p, own))
         .collect();
 
     let w = hand.max_aperture();

@@ -115,6 +115,11 @@ pub struct DetectParams {
     /// Clearance kept between the hand and scene points, m. At least half the voxel diagonal
     /// (0.0026 m for 3 mm voxels), so that no raw point of a downsampled voxel touches the hand.
     pub clearance: f64,
+    /// A scene point within this distance of a segment point counts as the object's own,
+    /// not another object's, m: a fused map's labels are imperfect, and points of the
+    /// object's surface that carry a neighbour's label would otherwise stop every hand
+    /// before the object.
+    pub own_radius: f64,
     /// Seed of the sampler.
     pub seed: u64,
 }
@@ -133,6 +138,7 @@ impl Default for DetectParams {
             contact_cone_margin_deg: 3.0,
             min_aperture: 0.002,
             clearance: 0.004,
+            own_radius: 0.006,
             seed: 1,
         }
     }
@@ -144,10 +150,12 @@ impl DetectParams {
         if !(self.voxel_size > 0.0
             && self.nn_radius > 0.0
             && self.contact_band > 0.0
-            && self.clearance >= 0.0)
+            && self.clearance >= 0.0
+            && self.own_radius >= 0.0)
         {
             return Err(
-                "voxel_size, nn_radius and contact_band must be positive, clearance non-negative"
+                "voxel_size, nn_radius and contact_band must be positive, clearance and \
+                 own_radius non-negative"
                     .into(),
             );
         }
