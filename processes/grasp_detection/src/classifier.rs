@@ -283,16 +283,6 @@ impl GraspCnn {
             .ok_or_else(|| err("conv2 kernel larger than its input".into()))?
             / 2;
         let flat = conv2.cout * s2 * s2;
-        let mut take =
-            |name: &str, rank: usize| -> Result<(Vec<usize>, Vec<f32>), ClassifierError> {
-                let (shape, v) = t
-                    .remove(name)
-                    .ok_or_else(|| err(format!("no tensor `{name}`")))?;
-                if shape.len() != rank {
-                    return Err(err(format!("tensor `{name}` has shape {shape:?}")));
-                }
-                Ok((shape, v))
-            };
         let mut dense = |name: &str, inp: usize| -> Result<Dense, ClassifierError> {
             let (s, w) = take(&format!("{name}.weight"), 2)?;
             let (sb, b) = take(&format!("{name}.bias"), 1)?;

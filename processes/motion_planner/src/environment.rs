@@ -125,9 +125,8 @@ impl SolidShape {
             SolidShape::CapsuleChain { radius_m, points_m } => {
                 let mut best = f64::INFINITY;
                 for w in points_m.windows(2) {
-                    let a = Vector3::from(w[0]);
-                    let b = Vector3::from(w[1]);
-                    best = best.min(segment_distance(&a, &b, &p.coords));
+                    let (a, b) = (Point3::from(w[0]), Point3::from(w[1]));
+                    best = best.min(crate::cartesian::distance_to_segment(p, &a, &b));
                 }
                 best - radius_m
             }
@@ -242,17 +241,6 @@ fn convex_polygon2(poly: &[Vector2<f64>], q: Vector2<f64>) -> f64 {
         }
     }
     if inside { -best } else { best }
-}
-
-fn segment_distance(a: &Vector3<f64>, b: &Vector3<f64>, p: &Vector3<f64>) -> f64 {
-    let e = b - a;
-    let l2 = e.norm_squared();
-    let t = if l2 > 0.0 {
-        ((p - a).dot(&e) / l2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    (p - (a + e * t)).norm()
 }
 
 /// What a build did.

@@ -40,6 +40,42 @@ pub struct Answer {
     pub body: Vec<u8>,
 }
 
+/// Why [`command`] got no procedure answer.
+#[derive(Debug, thiserror::Error)]
+pub enum CommandError {
+    /// No HTTP answer.
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    /// An HTTP answer that is not a command reply.
+    #[error("the operator process answered {status}: {body}")]
+    Answer {
+        /// Status code.
+        status: u16,
+        /// Body text.
+        body: String,
+    },
+}
+
+/// Posts `req` to `POST /api/command` and returns the procedure's reply (accepted or refused:
+/// HTTP 200 or 409).
+pub fn command(
+    addr: SocketAddr,
+    req: &crate::api::CommandRequest,
+    token: Option<&str>,
+    timeout: Duration,
+) -> Result<crate::api::CommandReply, CommandError> {
+    let body = serde_json::to_vec(req).expect("a command request serialises");
+    let a = request(addr, "POST", "/api/command", Some(&body), token, timeout)?;
+    let text = String::from_utf8_lossy(&a.body).into_owned();
+    match a.status {
+        200 | 409 => serde_json::from_str(&text).map_err(|e| CommandError::Answer {
+            status: a.status,
+            body: format!("{text} ({e})"),
+        }),
+        status => Err(CommandError::Answer { status, body: text }),
+    }
+}
+
 /// Where a client connects for a server bound to `bind:port`: an unspecified bind address
 /// (0.0.0.0, ::) is reached on loopback.
 pub fn connect_addr(bind: IpAddr, port: u16) -> SocketAddr {

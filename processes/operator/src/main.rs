@@ -286,25 +286,16 @@ fn client_command(
         Cmd::Reset => CommandRequest::Reset,
         Cmd::Run | Cmd::Scenario { .. } => unreachable!("handled by the caller"),
     };
-    let body = serde_json::to_vec(&request)?;
-    let a = client::request(addr, "POST", "/api/command", Some(&body), token, timeout)?;
-    let text = String::from_utf8_lossy(&a.body);
-    match a.status {
-        200 | 409 => {
-            let reply: CommandReply =
-                serde_json::from_str(&text).with_context(|| format!("parsing the reply {text}"))?;
-            if reply.accepted {
-                println!(
-                    "accepted (command {}): {} — {}",
-                    reply.command_id, reply.phase, reply.message
-                );
-                Ok(ExitCode::SUCCESS)
-            } else {
-                eprintln!("refused: {}", reply.message);
-                Ok(ExitCode::from(2))
-            }
-        }
-        s => anyhow::bail!("the operator process answered {s}: {text}"),
+    let reply = client::command(addr, &request, token, timeout)?;
+    if reply.accepted {
+        println!(
+            "accepted (command {}): {} — {}",
+            reply.command_id, reply.phase, reply.message
+        );
+        Ok(ExitCode::SUCCESS)
+    } else {
+        eprintln!("refused: {}", reply.message);
+        Ok(ExitCode::from(2))
     }
 }
 

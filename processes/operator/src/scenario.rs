@@ -219,17 +219,7 @@ fn status(addr: std::net::SocketAddr) -> anyhow::Result<serde_json::Value> {
 }
 
 fn command(addr: std::net::SocketAddr, req: &CommandRequest) -> anyhow::Result<CommandReply> {
-    let body = serde_json::to_vec(req)?;
-    let a = client::request(
-        addr,
-        "POST",
-        "/api/command",
-        Some(&body),
-        None,
-        Duration::from_secs(10),
-    )?;
-    let reply: CommandReply = serde_json::from_slice(&a.body)
-        .with_context(|| format!("the operator answered {}", String::from_utf8_lossy(&a.body)))?;
+    let reply = client::command(addr, req, None, Duration::from_secs(10))?;
     if !reply.accepted {
         bail!("the operator refused: {}", reply.message);
     }
