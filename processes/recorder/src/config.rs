@@ -56,6 +56,9 @@ pub struct RecorderConfig {
     /// Robot model config (`config/robots/<robot>.toml`) for the link transforms derived from
     /// joint states; relative paths are relative to the working folder; `None`: no link poses.
     pub robot: Option<std::path::PathBuf>,
+    /// After recording stopped on a write error (a full disk), try a new file this often,
+    /// milliseconds, and resume recording when it can be written (0: stay stopped).
+    pub resume_retry_ms: u64,
 }
 
 impl Default for RecorderConfig {
@@ -73,6 +76,7 @@ impl Default for RecorderConfig {
             health: true,
             foxglove: true,
             robot: None,
+            resume_retry_ms: 2000,
         }
     }
 }

@@ -130,6 +130,12 @@ pub struct Recording {
     next_index: u32,
     files: Vec<PathBuf>,
     stopped: Option<String>,
+    /// When recording stopped (for the resume attempts).
+    stopped_at: Option<Instant>,
+    /// Last resume attempt.
+    last_resume_try: Option<Instant>,
+    /// Times recording resumed after a stop.
+    resumed: u32,
     pipeline: String,
 }
 
@@ -194,6 +200,9 @@ impl Recording {
             next_index: 0,
             files: Vec::new(),
             stopped: None,
+            stopped_at: None,
+            last_resume_try: None,
+            resumed: 0,
             pipeline: pipeline.to_string(),
         };
         rec.open_next()?;
@@ -219,6 +228,11 @@ impl Recording {
     /// not written and the process keeps running.
     pub fn stopped(&self) -> Option<&str> {
         self.stopped.as_deref()
+    }
+
+    /// Times recording resumed in a new file after it had stopped (`resume_retry_ms`).
+    pub fn resumed(&self) -> u32 {
+        self.resumed
     }
 
     /// The file being written.
@@ -388,6 +402,7 @@ impl Recording {
     /// rotates the file by size or age. Call at least every `chunk_max_age_ms`.
     pub fn tick(&mut self) -> Result<(), WriteError> {
         if self.stopped.is_some() {
+            self.try_resume();
             return Ok(());
         }
         let r = self.tick_inner();
@@ -421,6 +436,54 @@ impl Recording {
         Ok(())
     }
 
+    /// While stopped: every `resume_retry_ms`, a new file; recording resumes in it when its
+    /// header and schemas could be written and synced (space was freed). A failed attempt
+    /// leaves at most an empty or partial file of a few KiB, removed again.
+    fn try_resume(&mut self) {
+        let retry = self.config.resume_retry_ms;
+        if retry == 0 {
+            return;
+        }
+        let since = self.last_resume_try.or(self.stopped_at);
+        if since.is_some_and(|t| t.elapsed() < Duration::from_millis(retry)) {
+            return;
+        }
+        self.last_resume_try = Some(Instant::now());
+        let attempt = self.open_next().and_then(|()| {
+            let f = self.file.as_mut().expect("just opened");
+            f.writer.flush().map_err(|e| WriteError::mcap(&f.path, e))?;
+            f.sync.sync_data().map_err(|source| WriteError::Io {
+                path: f.path.clone(),
+                source,
+            })
+        });
+        match attempt {
+            Ok(()) => {
+                let not_written: u64 = self.counts.iter().map(|c| c.not_written).sum();
+                tracing::warn!(
+                    file = %self.current_file().map(|p| p.display().to_string()).unwrap_or_default(),
+                    not_written,
+                    "recording resumed after: {}",
+                    self.stopped.as_deref().unwrap_or("?")
+                );
+                self.stopped = None;
+                self.stopped_at = None;
+                self.last_resume_try = None;
+                self.resumed += 1;
+            }
+            Err(e) => {
+                tracing::debug!("recording still cannot resume: {e}");
+                // The attempted file: opened (then dropped here) or only created.
+                let path = self.file_path(self.next_index - 1);
+                if let Some(f) = self.file.take() {
+                    drop(f.writer.into_inner());
+                }
+                self.files.retain(|p| p != &path);
+                let _ = std::fs::remove_file(&path);
+            }
+        }
+    }
+
     fn stop(&mut self, e: &WriteError) {
         let why = if e.is_disk_full() {
             format!("recording stopped: disk full ({e})")
@@ -429,6 +492,8 @@ impl Recording {
         };
         tracing::error!("{why}");
         self.stopped = Some(why);
+        self.stopped_at = Some(Instant::now());
+        self.last_resume_try = None;
         // Keep what is on disk readable up to its last complete chunk: drop the open chunk
         // and do not try to write a summary to a failing disk (a plain drop would).
         if let Some(f) = self.file.take() {

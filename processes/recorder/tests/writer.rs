@@ -187,7 +187,7 @@ fn rotation_by_size_names_files_in_order_and_all_are_valid() {
 }
 
 #[test]
-fn a_full_disk_stops_the_recording_cleanly() {
+fn a_full_disk_stops_the_recording_cleanly_and_freed_space_resumes_it() {
     let dir = Scratch::new("full");
     let mnt = dir.0.join("tmpfs");
     std::fs::create_dir_all(&mnt).unwrap();
@@ -211,8 +211,12 @@ fn a_full_disk_stops_the_recording_cleanly() {
         compression: Compression::None,
         chunk_size_bytes: 32 * 1024,
         chunk_max_age_ms: 0,
+        resume_retry_ms: 1,
         ..config()
     };
+    // Another writer's file takes part of the disk; freeing it lets recording resume.
+    let filler = mnt.join("filler.bin");
+    std::fs::write(&filler, vec![0u8; 96 * 1024]).unwrap();
     let mut rec = Recording::create(&mnt, "rg", "unit", cfg, channels()).unwrap();
     let mut failed = None;
     for seq in 0..100_000u64 {
@@ -235,8 +239,35 @@ fn a_full_disk_stops_the_recording_cleanly() {
     let before = rec.counts()[2].not_written;
     rec.write(2, 1, 1, 1, &[0u8; 64], &[]).unwrap();
     assert_eq!(rec.counts()[2].not_written, before + 1);
+    // Still full: the resume attempt fails and leaves no file behind.
+    std::thread::sleep(std::time::Duration::from_millis(3));
+    rec.tick().unwrap();
+    assert!(rec.stopped().is_some());
+    assert_eq!(rec.resumed(), 0);
+    let mcaps = |d: &std::path::Path| {
+        std::fs::read_dir(d)
+            .unwrap()
+            .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "mcap"))
+            .count()
+    };
+    assert_eq!(mcaps(&mnt), 1, "a failed resume attempt leaves no file");
+    // Space freed: the next attempt opens a new file and recording goes on.
+    std::fs::remove_file(&filler).unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(3));
+    rec.tick().unwrap();
+    assert!(rec.stopped().is_none(), "{:?}", rec.stopped());
+    assert_eq!(rec.resumed(), 1);
+    let written = rec.counts()[2].written;
+    let mut h = shared_types::ProcessHealth::default();
+    h.header.sequence = 7;
+    rec.write(2, 7, 7, 7, shared_types::Message::wire_bytes(&h), &[])
+        .unwrap();
+    assert_eq!(rec.counts()[2].written, written + 1);
     let file = rec.files()[0].clone();
+    let resumed_file = rec.files().last().unwrap().clone();
+    assert_ne!(file, resumed_file);
     rec.finish().unwrap();
+    assert_eq!(count_messages(&std::fs::read(&resumed_file).unwrap()), 1);
     // What reached the disk stays readable up to its last complete chunk.
     let data = std::fs::read(&file).unwrap();
     assert!(
