@@ -5,7 +5,9 @@
 //! over channels ([`BackendRequest`], [`MapRequest`]) to whoever owns the pipeline ports. See
 //! [`crate::api`] for the routes. When `access_token` is set, every request needs it, as
 //! `Authorization: Bearer <token>` or `?token=<token>` (the browser's WebSocket cannot set
-//! headers); the config refuses a non-loopback bind address without one.
+//! headers); the config refuses a non-loopback bind address without one. Everything the
+//! server does with a request's method, URL, headers and body is [`answer`], a function
+//! without sockets (tests and the fuzz targets call it directly).
 
 use std::io::Read;
 use std::net::SocketAddr;
@@ -250,8 +252,8 @@ fn error(code: u16, message: impl Into<String>) -> Response<std::io::Cursor<Vec<
     )
 }
 
-fn header_value<'a>(req: &'a Request, name: &'static str) -> Option<&'a str> {
-    req.headers()
+fn header_value<'a>(headers: &'a [Header], name: &'static str) -> Option<&'a str> {
+    headers
         .iter()
         .find(|h| h.field.equiv(name))
         .map(|h| h.value.as_str())
@@ -261,47 +263,122 @@ const NOT_BUILT: &str = "<!doctype html><meta charset=utf-8><title>rescue-grasp 
 <h1>The operator UI is not built</h1><p>Run <code>processes/operator/ui/build.sh</code> \
 (npm ci + esbuild), then reload. The JSON API works without it: <a href=/api/status>/api/status</a>.</p>";
 
-fn handle(ctx: &Ctx, mut req: Request) {
-    let url = req.url().to_string();
-    let (path, query) = url.split_once('?').unwrap_or((&url, ""));
-    let path = path.to_string();
-    let query = query.to_string();
+/// What became of a request handed to the pipeline side ([`Backend`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum Handoff<T> {
+    /// Its answer.
+    Answered(T),
+    /// Nobody takes such requests (the receiving end is gone).
+    NotRunning,
+    /// Taken, but not answered in time.
+    Late,
+}
+
+/// The side of the server that [`answer`] talks to: the status document, the procedure (for
+/// commands) and the map client (for meshes). The server's own implementation forwards over
+/// the channels given to [`start`]; tests and the fuzz targets answer directly.
+pub trait Backend {
+    /// The current status document (JSON of [`api::StatusReport`]).
+    fn status(&self) -> Arc<String>;
+    /// Hands a parsed command to the procedure and waits for its reply.
+    fn command(&self, request: CommandRequest) -> Handoff<CommandReply>;
+    /// Asks for segment `segment`'s mesh ([`api::encode_mesh`] bytes, or why not).
+    fn mesh(&self, segment: u32) -> Handoff<Result<Vec<u8>, String>>;
+}
+
+/// What [`answer`] decided for one request.
+pub enum Answer {
+    /// Send this response.
+    Respond(Response<std::io::Cursor<Vec<u8>>>),
+    /// A well-formed, authorized WebSocket upgrade of `/api/ws`: switch protocols (when a
+    /// client slot is free) with this `Sec-WebSocket-Accept` value.
+    Upgrade {
+        /// The `Sec-WebSocket-Accept` value for the request's key.
+        accept: String,
+    },
+}
+
+/// Everything the server does with one request, as tiny_http parsed it (method, request
+/// target, headers; `body` is read only for a command, and only up to one byte more than
+/// [`api::MAX_COMMAND_BYTES`]): the token check, routing, method checks, query parameters,
+/// command bodies, static files under `cfg.ui_dir`, and the checks of a WebSocket upgrade.
+/// `remote` only goes into the log. No sockets: the server calls it for every request, and so
+/// do the unit tests and the fuzz targets (`fuzz/fuzz_targets/operator_http.rs`,
+/// `operator_ws.rs`).
+pub fn answer(
+    cfg: &ServerSection,
+    method: &Method,
+    url: &str,
+    headers: &[Header],
+    body: &mut dyn Read,
+    backend: &dyn Backend,
+    remote: Option<&SocketAddr>,
+) -> Answer {
+    let (path, query) = url.split_once('?').unwrap_or((url, ""));
     if !authorized(
-        &ctx.cfg.access_token,
-        header_value(&req, "Authorization"),
-        &query,
+        &cfg.access_token,
+        header_value(headers, "Authorization"),
+        query,
     ) {
-        tracing::warn!(remote = ?req.remote_addr(), path, "request without a valid token");
-        let _ = req.respond(error(401, "missing or wrong access token"));
-        return;
+        tracing::warn!(remote = ?remote, path, "request without a valid token");
+        return Answer::Respond(error(401, "missing or wrong access token"));
     }
-    let method = req.method().clone();
-    let response = match (method, path.as_str()) {
+    let response = match (method, path) {
         (Method::Get, "/api/status") => {
-            let (_, json) = ctx.shared.status();
+            let json = backend.status();
             Response::from_data(json.as_bytes().to_vec())
                 .with_header(header("Content-Type", "application/json"))
                 .with_header(header("Cache-Control", "no-store"))
         }
-        (Method::Post, "/api/command") => command(ctx, &mut req),
-        (Method::Get, "/api/mesh") => mesh(ctx, &query),
-        (Method::Get, "/api/ws") => {
-            websocket(ctx, req);
-            return;
+        (Method::Post, "/api/command") => command(body, backend),
+        (Method::Get, "/api/mesh") => mesh(query, backend),
+        (Method::Get, "/api/ws") => return upgrade(headers),
+        (_, "/api/status" | "/api/command" | "/api/mesh" | "/api/ws") => {
+            error(405, format!("method {method} not allowed on {path}"))
         }
-        (_, "/api/status" | "/api/command" | "/api/mesh" | "/api/ws") => error(
-            405,
-            format!("method {} not allowed on {path}", req.method()),
-        ),
         (Method::Get, _) if path.starts_with("/api/") => error(404, format!("no route {path}")),
-        (Method::Get, _) => static_file(ctx, &path),
+        (Method::Get, _) => static_file(&cfg.ui_dir, path),
         (m, _) => error(405, format!("method {m} not allowed on {path}")),
     };
-    let _ = req.respond(response);
+    Answer::Respond(response)
 }
 
-fn static_file(ctx: &Ctx, path: &str) -> Response<std::io::Cursor<Vec<u8>>> {
-    let root = &ctx.cfg.ui_dir;
+impl core::fmt::Debug for Answer {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Answer::Respond(r) => f
+                .debug_struct("Respond")
+                .field("status", &r.status_code().0)
+                .finish_non_exhaustive(),
+            Answer::Upgrade { accept } => {
+                f.debug_struct("Upgrade").field("accept", accept).finish()
+            }
+        }
+    }
+}
+
+fn handle(ctx: &Ctx, mut req: Request) {
+    let url = req.url().to_string();
+    let method = req.method().clone();
+    let headers = req.headers().to_vec();
+    let remote = req.remote_addr().copied();
+    match answer(
+        &ctx.cfg,
+        &method,
+        &url,
+        &headers,
+        req.as_reader(),
+        ctx,
+        remote.as_ref(),
+    ) {
+        Answer::Respond(response) => {
+            let _ = req.respond(response);
+        }
+        Answer::Upgrade { accept } => websocket(ctx, req, &accept),
+    }
+}
+
+fn static_file(root: &Path, path: &str) -> Response<std::io::Cursor<Vec<u8>>> {
     if !root.join("index.html").is_file() {
         return Response::from_data(NOT_BUILT.as_bytes().to_vec())
             .with_status_code(StatusCode(503))
@@ -318,72 +395,100 @@ fn static_file(ctx: &Ctx, path: &str) -> Response<std::io::Cursor<Vec<u8>>> {
     }
 }
 
-fn command(ctx: &Ctx, req: &mut Request) -> Response<std::io::Cursor<Vec<u8>>> {
-    let mut body = Vec::new();
+fn command(body: &mut dyn Read, backend: &dyn Backend) -> Response<std::io::Cursor<Vec<u8>>> {
+    let mut bytes = Vec::new();
     let limit = api::MAX_COMMAND_BYTES as u64 + 1;
-    if let Err(e) = req.as_reader().take(limit).read_to_end(&mut body) {
+    if let Err(e) = body.take(limit).read_to_end(&mut bytes) {
         return error(400, format!("reading the body: {e}"));
     }
-    let request = match api::parse_command(&body) {
+    let request = match api::parse_command(&bytes) {
         Ok(r) => r,
         Err(e) => return error(400, e.to_string()),
     };
-    let (tx, rx) = mpsc::channel();
-    let sent = ctx
-        .commands
-        .lock()
-        .expect("commands lock")
-        .send(BackendRequest { request, reply: tx });
-    if sent.is_err() {
-        return error(503, "the procedure is not running");
-    }
-    match rx.recv_timeout(Duration::from_millis(ctx.cfg.command_timeout_ms)) {
-        Ok(reply) => json_response(if reply.accepted { 200 } else { 409 }, &reply),
-        Err(_) => error(503, "the procedure did not answer in time"),
+    match backend.command(request) {
+        Handoff::Answered(reply) => json_response(if reply.accepted { 200 } else { 409 }, &reply),
+        Handoff::NotRunning => error(503, "the procedure is not running"),
+        Handoff::Late => error(503, "the procedure did not answer in time"),
     }
 }
 
-fn mesh(ctx: &Ctx, query: &str) -> Response<std::io::Cursor<Vec<u8>>> {
+fn mesh(query: &str, backend: &dyn Backend) -> Response<std::io::Cursor<Vec<u8>>> {
     let segment = match query_param(query, "segment").map(str::parse::<u32>) {
         None => 0,
         Some(Ok(s)) => s,
         Some(Err(_)) => return error(400, "segment must be a non-negative integer"),
     };
-    let (tx, rx) = mpsc::channel();
-    if ctx
-        .maps
-        .lock()
-        .expect("maps lock")
-        .send(MapRequest { segment, reply: tx })
-        .is_err()
-    {
-        return error(503, "the map client is not running");
-    }
-    match rx.recv_timeout(Duration::from_secs(30)) {
-        Ok(Ok(bytes)) => Response::from_data(bytes)
+    match backend.mesh(segment) {
+        Handoff::Answered(Ok(bytes)) => Response::from_data(bytes)
             .with_header(header("Content-Type", "application/octet-stream"))
             .with_header(header("Cache-Control", "no-store")),
-        Ok(Err(e)) => error(502, e),
-        Err(_) => error(504, "no mesh in time"),
+        Handoff::Answered(Err(e)) => error(502, e),
+        Handoff::NotRunning => error(503, "the map client is not running"),
+        Handoff::Late => error(504, "no mesh in time"),
     }
 }
 
-fn websocket(ctx: &Ctx, req: Request) {
-    let key = header_value(&req, "Sec-WebSocket-Key").map(str::to_string);
+/// The checks of a WebSocket upgrade request (after the token): an `Upgrade: websocket`
+/// header and a `Sec-WebSocket-Key`.
+fn upgrade(headers: &[Header]) -> Answer {
+    let key = header_value(headers, "Sec-WebSocket-Key");
     let upgrade =
-        header_value(&req, "Upgrade").is_some_and(|u| u.eq_ignore_ascii_case("websocket"));
-    let Some(key) = key.filter(|_| upgrade) else {
-        let _ = req.respond(error(400, "expected a WebSocket upgrade request"));
-        return;
-    };
+        header_value(headers, "Upgrade").is_some_and(|u| u.eq_ignore_ascii_case("websocket"));
+    match key.filter(|_| upgrade) {
+        Some(key) => Answer::Upgrade {
+            accept: tungstenite::handshake::derive_accept_key(key.as_bytes()),
+        },
+        None => Answer::Respond(error(400, "expected a WebSocket upgrade request")),
+    }
+}
+
+impl Backend for Ctx {
+    fn status(&self) -> Arc<String> {
+        self.shared.status().1
+    }
+
+    fn command(&self, request: CommandRequest) -> Handoff<CommandReply> {
+        let (tx, rx) = mpsc::channel();
+        let sent = self
+            .commands
+            .lock()
+            .expect("commands lock")
+            .send(BackendRequest { request, reply: tx });
+        if sent.is_err() {
+            return Handoff::NotRunning;
+        }
+        match rx.recv_timeout(Duration::from_millis(self.cfg.command_timeout_ms)) {
+            Ok(reply) => Handoff::Answered(reply),
+            Err(_) => Handoff::Late,
+        }
+    }
+
+    fn mesh(&self, segment: u32) -> Handoff<Result<Vec<u8>, String>> {
+        let (tx, rx) = mpsc::channel();
+        if self
+            .maps
+            .lock()
+            .expect("maps lock")
+            .send(MapRequest { segment, reply: tx })
+            .is_err()
+        {
+            return Handoff::NotRunning;
+        }
+        match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(reply) => Handoff::Answered(reply),
+            Err(_) => Handoff::Late,
+        }
+    }
+}
+
+fn websocket(ctx: &Ctx, req: Request, accept: &str) {
     if ctx.shared.clients.fetch_add(1, Ordering::SeqCst) >= ctx.cfg.max_clients {
         ctx.shared.clients.fetch_sub(1, Ordering::SeqCst);
         let _ = req.respond(error(503, "too many UI clients"));
         return;
     }
-    let accept = tungstenite::handshake::derive_accept_key(key.as_bytes());
     let response =
-        Response::empty(StatusCode(101)).with_header(header("Sec-WebSocket-Accept", &accept));
+        Response::empty(StatusCode(101)).with_header(header("Sec-WebSocket-Accept", accept));
     let stream = req.upgrade("websocket", response);
     let shared = ctx.shared.clone();
     let state_period = Duration::from_secs_f64(1.0 / ctx.cfg.state_hz);
@@ -472,6 +577,172 @@ mod tests {
             "text/javascript; charset=utf-8"
         );
         assert_eq!(content_type(Path::new("a.bin")), "application/octet-stream");
+    }
+
+    /// Answers at once; the outcome depends on the request (see each arm).
+    struct TestBackend;
+
+    impl Backend for TestBackend {
+        fn status(&self) -> Arc<String> {
+            Arc::new(r#"{"status":1}"#.into())
+        }
+
+        fn command(&self, request: CommandRequest) -> Handoff<CommandReply> {
+            match request {
+                CommandRequest::Execute { rank: 1 } => Handoff::NotRunning,
+                CommandRequest::Execute { rank: 2 } => Handoff::Late,
+                r => Handoff::Answered(CommandReply {
+                    accepted: r != CommandRequest::Select { segment: 1 },
+                    command_id: 3,
+                    phase: crate::procedure::Phase::Idle,
+                    message: "ok".into(),
+                }),
+            }
+        }
+
+        fn mesh(&self, segment: u32) -> Handoff<Result<Vec<u8>, String>> {
+            match segment {
+                0 => Handoff::Answered(Ok(vec![1, 2, 3])),
+                1 => Handoff::Answered(Err("no map".into())),
+                2 => Handoff::NotRunning,
+                _ => Handoff::Late,
+            }
+        }
+    }
+
+    /// Status (0: upgrade), content type and body of the answer to one request.
+    fn ask(
+        cfg: &ServerSection,
+        method: &str,
+        url: &str,
+        headers: &[(&str, &str)],
+        body: &[u8],
+    ) -> (u16, String, Vec<u8>) {
+        let method: Method = method.parse().unwrap();
+        let headers: Vec<Header> = headers.iter().map(|(k, v)| header(k, v)).collect();
+        let mut body = body;
+        match answer(cfg, &method, url, &headers, &mut body, &TestBackend, None) {
+            Answer::Upgrade { accept } => (0, String::new(), accept.into_bytes()),
+            Answer::Respond(r) => {
+                let status = r.status_code().0;
+                let ct = r
+                    .headers()
+                    .iter()
+                    .find(|h| h.field.equiv("Content-Type"))
+                    .map(|h| h.value.to_string())
+                    .unwrap_or_default();
+                let mut out = Vec::new();
+                r.into_reader().read_to_end(&mut out).unwrap();
+                (status, ct, out)
+            }
+        }
+    }
+
+    fn error_text(body: &[u8]) -> String {
+        serde_json::from_slice::<ErrorReply>(body).unwrap().error
+    }
+
+    #[test]
+    fn answer_routes_methods_queries_and_bodies() {
+        let cfg = ServerSection::default();
+        let (code, ct, body) = ask(&cfg, "GET", "/api/status", &[], b"");
+        assert_eq!(
+            (code, ct.as_str(), body.as_slice()),
+            (200, "application/json", &br#"{"status":1}"#[..])
+        );
+        let cmd = |body: &[u8]| ask(&cfg, "POST", "/api/command", &[], body);
+        let (code, _, body) = cmd(br#"{"command":"abort"}"#);
+        assert_eq!(code, 200);
+        let reply: CommandReply = serde_json::from_slice(&body).unwrap();
+        assert!(reply.accepted && reply.command_id == 3);
+        assert_eq!(cmd(br#"{"command":"select","segment":1}"#).0, 409);
+        let (code, _, body) = cmd(br#"{"command":"fly"}"#);
+        assert!(code == 400 && error_text(&body).contains("unknown variant"));
+        assert_eq!(cmd(&[b' '; api::MAX_COMMAND_BYTES + 100]).0, 400);
+        let (code, _, body) = cmd(br#"{"command":"execute","rank":1}"#);
+        assert!(code == 503 && error_text(&body).contains("not running"));
+        let (code, _, body) = cmd(br#"{"command":"execute","rank":2}"#);
+        assert!(code == 503 && error_text(&body).contains("in time"));
+        let mesh = |q: &str| ask(&cfg, "GET", &format!("/api/mesh{q}"), &[], b"").0;
+        assert_eq!(
+            [
+                mesh(""),
+                mesh("?segment=1"),
+                mesh("?segment=2"),
+                mesh("?segment=3"),
+                mesh("?segment=-1")
+            ],
+            [200, 502, 503, 504, 400]
+        );
+        assert_eq!(ask(&cfg, "DELETE", "/api/status", &[], b"").0, 405);
+        assert_eq!(ask(&cfg, "GET", "/api/command", &[], b"").0, 405);
+        assert_eq!(ask(&cfg, "POST", "/api/ws", &[], b"").0, 405);
+        assert_eq!(ask(&cfg, "GET", "/api/nothing", &[], b"").0, 404);
+        assert_eq!(ask(&cfg, "PUT", "/index.html", &[], b"").0, 405);
+    }
+
+    #[test]
+    fn answer_serves_ui_files_and_refuses_paths_out_of_the_folder() {
+        let base = std::env::temp_dir().join(format!("operator-static-{}", std::process::id()));
+        let ui = base.join("ui");
+        std::fs::create_dir_all(ui.join("assets")).unwrap();
+        std::fs::write(ui.join("index.html"), "INDEX").unwrap();
+        std::fs::write(ui.join("app.js"), "APP").unwrap();
+        std::fs::write(base.join("secret.txt"), "SECRET").unwrap();
+        let cfg = ServerSection {
+            ui_dir: ui.clone(),
+            ..ServerSection::default()
+        };
+        let get = |url: &str| ask(&cfg, "GET", url, &[], b"");
+        assert_eq!(get("/").2, b"INDEX");
+        let (code, ct, body) = get("/app.js?v=2");
+        assert_eq!(
+            (code, ct.as_str(), body.as_slice()),
+            (200, "text/javascript; charset=utf-8", &b"APP"[..])
+        );
+        for url in [
+            "/../secret.txt",
+            "/assets/../../secret.txt",
+            "/%2e%2e/secret.txt",
+            "/assets",
+            "/nope.js",
+        ] {
+            let (code, _, body) = get(url);
+            assert_eq!(code, 404, "{url}");
+            assert!(error_text(&body).contains("no file"), "{url}");
+        }
+        std::fs::remove_file(ui.join("index.html")).unwrap();
+        let (code, ct, _) = get("/");
+        assert_eq!((code, ct.as_str()), (503, "text/html; charset=utf-8"));
+        std::fs::remove_dir_all(&base).unwrap();
+    }
+
+    #[test]
+    fn answer_checks_the_token_and_the_upgrade() {
+        let cfg = ServerSection {
+            access_token: "0123456789abcdef".into(),
+            ..ServerSection::default()
+        };
+        let ws = [
+            ("Upgrade", "WebSocket"),
+            ("Sec-WebSocket-Key", "dGhlIHNhbXBsZSBub25jZQ=="),
+        ];
+        assert_eq!(ask(&cfg, "GET", "/api/status", &[], b"").0, 401);
+        assert_eq!(ask(&cfg, "GET", "/api/ws", &ws, b"").0, 401);
+        let bearer = [("Authorization", "Bearer 0123456789abcdef")];
+        assert_eq!(ask(&cfg, "GET", "/api/status", &bearer, b"").0, 200);
+        // RFC 6455's example key and accept value.
+        let (code, _, accept) = ask(&cfg, "GET", "/api/ws?token=0123456789abcdef", &ws, b"");
+        assert_eq!(
+            (code, accept.as_slice()),
+            (0, &b"s3pPLMBiTxaQ9kYGzzhZRbK+xOo="[..])
+        );
+        let (code, _, body) = ask(&cfg, "GET", "/api/ws?token=0123456789abcdef", &ws[1..], b"");
+        assert!(code == 400 && error_text(&body).contains("WebSocket upgrade"));
+        assert_eq!(
+            ask(&cfg, "GET", "/api/ws?token=0123456789abcdef", &ws[..1], b"").0,
+            400
+        );
     }
 
     #[test]
