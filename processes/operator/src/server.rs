@@ -5,9 +5,9 @@
 //! over channels ([`BackendRequest`], [`MapRequest`]) to whoever owns the pipeline ports. See
 //! [`crate::api`] for the routes. When `access_token` is set, every request needs it, as
 //! `Authorization: Bearer <token>` or `?token=<token>` (the browser's WebSocket cannot set
-//! headers); the config refuses a non-loopback bind address without one. Everything the
-//! server does with a request's method, URL, headers and body is [`answer`], a function
-//! without sockets (tests and the fuzz targets call it directly).
+//! headers; percent-encoded or not); the config refuses a non-loopback bind address without
+//! one. Everything the server does with a request's method, URL, headers and body is
+//! [`answer`], a function without sockets (tests and the fuzz targets call it directly).
 
 use std::io::Read;
 use std::net::SocketAddr;
@@ -201,7 +201,31 @@ pub fn authorized(expected: &str, authorization: Option<&str>, query: &str) -> b
     {
         return true;
     }
-    query_param(query, "token").is_some_and(|t| same_token(t, expected))
+    // The browser's WebSocket can only send the token in the URL, and the UI puts it there
+    // with `encodeURIComponent` (a token may have `+`, `/`, `=`, `%`, ...): compare it as it
+    // came and percent-decoded.
+    query_param(query, "token").is_some_and(|t| {
+        same_token(t, expected) || percent_decode(t).is_some_and(|d| same_token(&d, expected))
+    })
+}
+
+/// A URL component with its `%XX` escapes decoded (`+` stays `+`); `None` when a `%` is not
+/// followed by two hex digits or the result is not UTF-8.
+pub fn percent_decode(s: &str) -> Option<String> {
+    let b = s.as_bytes();
+    let mut out = Vec::with_capacity(b.len());
+    let mut i = 0;
+    while i < b.len() {
+        if b[i] == b'%' {
+            let hex = |k: usize| b.get(i + k).and_then(|c| (*c as char).to_digit(16));
+            out.push((hex(1)? * 16 + hex(2)?) as u8);
+            i += 3;
+        } else {
+            out.push(b[i]);
+            i += 1;
+        }
+    }
+    String::from_utf8(out).ok()
 }
 
 /// The file under `root` for URL path `path` (`/` → `index.html`), refusing anything that
@@ -743,6 +767,35 @@ mod tests {
             ask(&cfg, "GET", "/api/ws?token=0123456789abcdef", &ws[..1], b"").0,
             400
         );
+    }
+
+    /// Fuzz finding F7 (`operator_ws`, its first seed: the UI's WebSocket request;
+    /// `fuzz/regressions/operator_ws/ui-websocket-base64-token-percent-encoded`): the UI puts
+    /// the token into the WebSocket URL with `encodeURIComponent`, the server compared the
+    /// encoded text, so a token with `+`, `/`, `=` (base64) or any other character the
+    /// function escapes never got the UI a WebSocket (401).
+    #[test]
+    fn fuzz_browser_encoded_query_token_is_accepted() {
+        let cfg = ServerSection {
+            access_token: "rg+fuzz/token=0123456789".into(),
+            ..ServerSection::default()
+        };
+        let ws = [
+            ("Upgrade", "websocket"),
+            ("Sec-WebSocket-Key", "dGhlIHNhbXBsZSBub25jZQ=="),
+        ];
+        let url = "/api/ws?token=rg%2Bfuzz%2Ftoken%3D0123456789";
+        assert_eq!(ask(&cfg, "GET", url, &ws, b"").0, 0);
+        let t = "rg+fuzz/token=0123456789";
+        assert!(authorized(t, None, "token=rg%2Bfuzz%2Ftoken%3D0123456789"));
+        assert!(authorized(t, None, "token=rg%2bfuzz%2ftoken%3d0123456789"));
+        assert!(authorized(t, None, "token=rg+fuzz/token=0123456789"));
+        assert!(!authorized(t, None, "token=rg%2Bfuzz%2Ftoken%3D012345678"));
+        assert!(!authorized(t, None, "token=rg%2Bfuzz%2Ftoken%3D012345678%"));
+        assert_eq!(percent_decode("a%41%7e+"), Some("aA~+".into()));
+        assert_eq!(percent_decode("%4"), None);
+        assert_eq!(percent_decode("%+1"), None);
+        assert_eq!(percent_decode("%FF"), None);
     }
 
     #[test]
