@@ -159,6 +159,15 @@ fn try_main() -> anyhow::Result<ExitCode> {
                         .map(|r| format!(" ({r})"))
                         .unwrap_or_default()
                 );
+                for d in &report.damaged_chunks {
+                    println!("  skipped a damaged chunk: {d}");
+                }
+                if report.messages_without_channel > 0 {
+                    println!(
+                        "  {} messages dropped: their channel declaration was lost",
+                        report.messages_without_channel
+                    );
+                }
             }
             Ok(ExitCode::SUCCESS)
         }

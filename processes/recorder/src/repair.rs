@@ -1,5 +1,7 @@
-//! `recorder repair`: turns an unfinished recording (killed recorder, power loss) into a valid,
-//! indexed MCAP file holding every complete chunk of the original.
+//! `recorder repair`: turns an unfinished or damaged recording (killed recorder, power loss,
+//! corrupted blocks) into a valid, indexed MCAP file holding every complete, intact chunk of
+//! the original. A chunk whose content is damaged is skipped and the chunks after it are
+//! kept; declarations lost with it are taken from the file's summary when it has one.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -11,7 +13,7 @@ use mcap::records::Record;
 use serde::Serialize;
 
 use crate::info::InfoError;
-use crate::scan::scan;
+use crate::scan::{scan, scan_skipping_damaged_chunks};
 
 /// What a repair recovered.
 #[derive(Debug, Clone, Serialize)]
@@ -30,6 +32,11 @@ pub struct RepairReport {
     pub discarded_bytes: u64,
     /// Why the input's readable part ended (`None` if it was already complete).
     pub stopped_because: Option<String>,
+    /// Chunks skipped because their content is damaged (offset and why); the chunks
+    /// after them are recovered.
+    pub damaged_chunks: Vec<String>,
+    /// Messages dropped because no schema/channel declaration of theirs survived.
+    pub messages_without_channel: u64,
 }
 
 /// Reads `input` up to its last complete record and writes everything readable to `output`
@@ -72,74 +79,109 @@ pub fn repair(
         .compression(compression)
         .create(BufWriter::new(out))
         .map_err(bad_out)?;
+    // Pass 1: every schema and channel the file declares, in its chunks or in its summary
+    // (a finished file repeats them there), so that messages whose declarations were in a
+    // damaged chunk are still recovered.
     let mut schemas: BTreeMap<u16, (String, String, Vec<u8>)> = BTreeMap::new();
+    let mut channels: BTreeMap<u16, mcap::records::Channel> = BTreeMap::new();
+    let _ = scan_skipping_damaged_chunks(
+        &map,
+        |_, record| {
+            match record {
+                Record::Schema { header, data } => {
+                    schemas.entry(header.id).or_insert_with(|| {
+                        (header.name.clone(), header.encoding.clone(), data.to_vec())
+                    });
+                }
+                Record::Channel(c) => {
+                    channels.entry(c.id).or_insert_with(|| c.clone());
+                }
+                _ => {}
+            }
+            ControlFlow::Continue(())
+        },
+        |_, _| {},
+    );
+    // Pass 2: the messages, metadata and attachments of every readable chunk.
     let mut written_schemas: BTreeMap<u16, u16> = BTreeMap::new();
     let mut channel_ids: BTreeMap<u16, u16> = BTreeMap::new();
     let mut messages = 0u64;
     let mut in_summary = false;
     let mut failure: Option<mcap::McapError> = None;
-    let end = scan(&map, |_, record| {
-        let r: Result<(), mcap::McapError> = (|| {
-            match record {
-                Record::DataEnd(_) => in_summary = true,
-                Record::Schema { header, data } if !in_summary => {
-                    schemas.insert(
-                        header.id,
-                        (header.name.clone(), header.encoding.clone(), data.to_vec()),
-                    );
-                }
-                Record::Channel(c) if !in_summary && !channel_ids.contains_key(&c.id) => {
-                    let schema_id = match schemas.get(&c.schema_id) {
-                        Some((name, enc, data)) => match written_schemas.get(&c.schema_id) {
-                            Some(id) => *id,
-                            None => {
-                                let id = writer.add_schema(name, enc, data)?;
-                                written_schemas.insert(c.schema_id, id);
-                                id
-                            }
-                        },
-                        None => 0,
-                    };
-                    let id = writer.add_channel(
-                        schema_id,
-                        &c.topic,
-                        &c.message_encoding,
-                        &c.metadata,
-                    )?;
-                    channel_ids.insert(c.id, id);
-                }
-                Record::Message { header, data } => {
-                    if let Some(id) = channel_ids.get(&header.channel_id) {
-                        let h = mcap::records::MessageHeader {
-                            channel_id: *id,
-                            ..*header
+    let mut damaged: Vec<String> = Vec::new();
+    let mut unknown_channel = 0u64;
+    let end = scan_skipping_damaged_chunks(
+        &map,
+        |_, record| {
+            let r: Result<(), mcap::McapError> = (|| {
+                match record {
+                    Record::DataEnd(_) => in_summary = true,
+                    Record::Message { header, data } => {
+                        let id = match channel_ids.get(&header.channel_id) {
+                            Some(id) => Some(*id),
+                            None => match channels.get(&header.channel_id) {
+                                Some(c) => {
+                                    let schema_id = match schemas.get(&c.schema_id) {
+                                        Some((name, enc, data)) => {
+                                            match written_schemas.get(&c.schema_id) {
+                                                Some(id) => *id,
+                                                None => {
+                                                    let id = writer.add_schema(name, enc, data)?;
+                                                    written_schemas.insert(c.schema_id, id);
+                                                    id
+                                                }
+                                            }
+                                        }
+                                        None => 0,
+                                    };
+                                    let id = writer.add_channel(
+                                        schema_id,
+                                        &c.topic,
+                                        &c.message_encoding,
+                                        &c.metadata,
+                                    )?;
+                                    channel_ids.insert(c.id, id);
+                                    Some(id)
+                                }
+                                None => None,
+                            },
                         };
-                        writer.write_to_known_channel(&h, data)?;
-                        messages += 1;
+                        match id {
+                            Some(id) => {
+                                let h = mcap::records::MessageHeader {
+                                    channel_id: id,
+                                    ..*header
+                                };
+                                writer.write_to_known_channel(&h, data)?;
+                                messages += 1;
+                            }
+                            None => unknown_channel += 1,
+                        }
                     }
+                    Record::Metadata(m) if !in_summary => writer.write_metadata(m)?,
+                    Record::Attachment { header, data, .. } if !in_summary => {
+                        writer.attach(&mcap::Attachment {
+                            log_time: header.log_time,
+                            create_time: header.create_time,
+                            name: header.name.clone(),
+                            media_type: header.media_type.clone(),
+                            data: std::borrow::Cow::Borrowed(data),
+                        })?;
+                    }
+                    _ => {}
                 }
-                Record::Metadata(m) if !in_summary => writer.write_metadata(m)?,
-                Record::Attachment { header, data, .. } if !in_summary => {
-                    writer.attach(&mcap::Attachment {
-                        log_time: header.log_time,
-                        create_time: header.create_time,
-                        name: header.name.clone(),
-                        media_type: header.media_type.clone(),
-                        data: std::borrow::Cow::Borrowed(data),
-                    })?;
+                Ok(())
+            })();
+            match r {
+                Ok(()) => ControlFlow::Continue(()),
+                Err(e) => {
+                    failure = Some(e);
+                    ControlFlow::Break(())
                 }
-                _ => {}
             }
-            Ok(())
-        })();
-        match r {
-            Ok(()) => ControlFlow::Continue(()),
-            Err(e) => {
-                failure = Some(e);
-                ControlFlow::Break(())
-            }
-        }
-    });
+        },
+        |_, why| damaged.push(why),
+    );
     if let Some(e) = failure {
         return Err(bad_out(e));
     }
@@ -160,5 +202,7 @@ pub fn repair(
         valid_bytes: end.valid_until as u64,
         discarded_bytes: (map.len() - end.valid_until) as u64,
         stopped_because: end.error,
+        damaged_chunks: damaged,
+        messages_without_channel: unknown_channel,
     })
 }

@@ -30,7 +30,26 @@ const OP_FOOTER: u8 = 0x02;
 /// Calls `visit(offset, record)` for every record, in file order; records inside a chunk are
 /// visited after the chunk itself (as `Record::Chunk`) with the chunk's offset. A chunk that
 /// does not decompress (unfinished, corrupt) ends the scan before it.
-pub fn scan(buf: &[u8], mut visit: impl FnMut(usize, &Record<'_>) -> ControlFlow<()>) -> ScanEnd {
+pub fn scan(buf: &[u8], visit: impl FnMut(usize, &Record<'_>) -> ControlFlow<()>) -> ScanEnd {
+    scan_inner(buf, visit, None)
+}
+
+/// As [`scan`], but a chunk whose framing is intact (opcode, length within the file) and
+/// whose content is damaged (does not decompress, bad CRC, records that do not decode) is
+/// reported to `damaged(offset, why)` and skipped: the scan goes on with the next record.
+pub fn scan_skipping_damaged_chunks(
+    buf: &[u8],
+    visit: impl FnMut(usize, &Record<'_>) -> ControlFlow<()>,
+    mut damaged: impl FnMut(usize, String),
+) -> ScanEnd {
+    scan_inner(buf, visit, Some(&mut damaged))
+}
+
+fn scan_inner(
+    buf: &[u8],
+    mut visit: impl FnMut(usize, &Record<'_>) -> ControlFlow<()>,
+    mut damaged: Option<&mut dyn FnMut(usize, String)>,
+) -> ScanEnd {
     let stop = |valid_until, error: String| ScanEnd {
         valid_until,
         error: Some(error),
@@ -86,20 +105,23 @@ pub fn scan(buf: &[u8], mut visit: impl FnMut(usize, &Record<'_>) -> ControlFlow
             let Record::Chunk { header, .. } = &record else {
                 unreachable!("opcode 0x06 is a chunk")
             };
-            if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED_BYTES {
-                return stop(
-                    pos,
-                    format!(
-                        "chunk at byte {pos} claims {} uncompressed bytes, more than the {MAX_CHUNK_UNCOMPRESSED_BYTES} a chunk may hold",
-                        header.uncompressed_size
-                    ),
-                );
-            }
-            let inner = match chunk_records(&buf[pos..body_start + len as usize], header) {
-                Ok(v) => v,
-                Err(e) => {
-                    return stop(pos, format!("chunk at byte {pos} does not decompress: {e}"));
+            let decoded = if header.uncompressed_size > MAX_CHUNK_UNCOMPRESSED_BYTES {
+                Err(format!(
+                    "chunk at byte {pos} claims {} uncompressed bytes, more than the {MAX_CHUNK_UNCOMPRESSED_BYTES} a chunk may hold",
+                    header.uncompressed_size
+                ))
+            } else {
+                chunk_records(&buf[pos..body_start + len as usize], header)
+                    .map_err(|e| format!("chunk at byte {pos} does not decompress: {e}"))
+            };
+            let inner = match (decoded, damaged.as_mut()) {
+                (Ok(v), _) => v,
+                (Err(e), Some(report)) => {
+                    report(pos, e);
+                    pos = body_start + len as usize;
+                    continue;
                 }
+                (Err(e), None) => return stop(pos, e),
             };
             if visit(pos, &record).is_break() {
                 return ScanEnd {

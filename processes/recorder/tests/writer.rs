@@ -147,6 +147,51 @@ fn repair_keeps_every_complete_chunk_of_a_truncated_file() {
 }
 
 #[test]
+fn repair_skips_a_damaged_chunk_and_keeps_the_chunks_after_it() {
+    let dir = Scratch::new("damaged");
+    let cfg = RecorderConfig {
+        chunk_size_bytes: 64 * 1024,
+        ..config()
+    };
+    let mut rec = Recording::create(&dir.0, "test", "unit", cfg, channels()).unwrap();
+    write_synthetic(&mut rec, 6);
+    let file = rec.finish().unwrap().remove(0);
+    let mut bytes = std::fs::read(&file).unwrap();
+    // Messages per chunk (by the chunk's offset).
+    let mut per_chunk: std::collections::BTreeMap<usize, usize> = Default::default();
+    recorder::scan::scan(&bytes, |at, r| {
+        if let mcap::records::Record::Message { .. } = r {
+            *per_chunk.entry(at).or_insert(0) += 1;
+        }
+        ControlFlow::Continue(())
+    });
+    assert!(per_chunk.len() >= 3, "{per_chunk:?}");
+    let total: usize = per_chunk.values().sum();
+    // Flip bytes inside the first chunk, which also holds the channel declarations: a
+    // damaged disk block. The records' framing stays intact.
+    let (&first, &lost) = per_chunk.iter().next().unwrap();
+    let len = u64::from_le_bytes(bytes[first + 1..first + 9].try_into().unwrap()) as usize;
+    for b in &mut bytes[first + 9 + len / 2..first + 9 + len / 2 + 64] {
+        *b ^= 0xA5;
+    }
+    let broken = dir.0.join("damaged.mcap");
+    std::fs::write(&broken, &bytes).unwrap();
+    let err = recorder::info::info(&broken).unwrap_err().to_string();
+    assert!(err.contains(&format!("byte {first}")), "{err}");
+    let fixed = dir.0.join("damaged.repaired.mcap");
+    let report = recorder::repair::repair(&broken, &fixed, None).unwrap();
+    assert_eq!(report.damaged_chunks.len(), 1, "{report:?}");
+    assert!(report.damaged_chunks[0].contains(&format!("byte {first}")));
+    assert_eq!(report.messages as usize, total - lost, "{report:?}");
+    assert_eq!(
+        report.messages_without_channel, 0,
+        "declarations from the summary"
+    );
+    let info = recorder::info::info(&fixed).unwrap();
+    assert_eq!(info.message_count, report.messages);
+}
+
+#[test]
 fn rotation_by_size_names_files_in_order_and_all_are_valid() {
     let dir = Scratch::new("rot");
     let cfg = RecorderConfig {
@@ -247,7 +292,13 @@ fn a_full_disk_stops_the_recording_cleanly_and_freed_space_resumes_it() {
     let mcaps = |d: &std::path::Path| {
         std::fs::read_dir(d)
             .unwrap()
-            .filter(|e| e.as_ref().unwrap().path().extension().is_some_and(|x| x == "mcap"))
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "mcap")
+            })
             .count()
     };
     assert_eq!(mcaps(&mnt), 1, "a failed resume attempt leaves no file");
