@@ -519,11 +519,8 @@ fn replay(
         if let Some(e) = failure {
             return Err(e);
         }
-        if let Some(d) = damaged {
-            tracing::warn!(
-                "{}: replay stopped where the file is damaged: {d}",
-                file.display()
-            );
+        for d in &damaged {
+            tracing::warn!("{}: damaged, not replayed: {d}", file.display());
         }
         if !repeat || transport::shutdown_requested() {
             break;

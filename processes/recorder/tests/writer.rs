@@ -178,6 +178,16 @@ fn repair_skips_a_damaged_chunk_and_keeps_the_chunks_after_it() {
     std::fs::write(&broken, &bytes).unwrap();
     let err = recorder::info::info(&broken).unwrap_err().to_string();
     assert!(err.contains(&format!("byte {first}")), "{err}");
+    // Replay skips the damaged chunk, says so, and plays the rest.
+    let (chans, _) = recorder::replay::channels(&bytes, &broken).unwrap();
+    assert!(!chans.is_empty(), "channels from the summary");
+    let mut played = 0;
+    let damage = recorder::replay::for_each_message(&bytes, &chans, |_| {
+        played += 1;
+        ControlFlow::Continue(())
+    });
+    assert_eq!(damage.len(), 1, "{damage:?}");
+    assert!(played > 0);
     let fixed = dir.0.join("damaged.repaired.mcap");
     let report = recorder::repair::repair(&broken, &fixed, None).unwrap();
     assert_eq!(report.damaged_chunks.len(), 1, "{report:?}");
