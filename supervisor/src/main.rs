@@ -43,6 +43,15 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Soak the pipeline under faults: runs `operator soak` (the binary beside this one)
+    /// with these arguments, e.g. `supervisor soak --minutes 30 --seed 1`; see
+    /// `operator soak --help` for every option and the report.
+    #[command(disable_help_flag = true)]
+    Soak {
+        /// Arguments of `operator soak` (`--minutes M`, `--seed S`, `--faults ...`, `--help`).
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<std::ffi::OsString>,
+    },
     /// Stop the running pipeline in order and wait until it is down.
     Stop {
         /// Pipeline file, for the control socket path [default: config/pipeline.toml].
@@ -104,6 +113,48 @@ fn try_main() -> anyhow::Result<ExitCode> {
                 print_table(&resp);
             }
             Ok(ExitCode::SUCCESS)
+        }
+        Command::Soak { args } => {
+            let exe = std::env::current_exe().context("locating this binary")?;
+            let op = exe
+                .parent()
+                .context("this binary's folder")?
+                .join("operator");
+            if !op.is_file() {
+                // Built with this binary's profile, as the supervisor builds missing process
+                // binaries (`build_missing`).
+                let profile = match exe
+                    .parent()
+                    .and_then(|d| d.file_name())
+                    .and_then(|n| n.to_str())
+                {
+                    Some("debug") => "dev".to_string(),
+                    Some(p) => p.to_string(),
+                    None => anyhow::bail!("cannot tell the build profile of {}", exe.display()),
+                };
+                eprintln!(
+                    "supervisor: building the operator: cargo build --profile {profile} -p operator"
+                );
+                let ok = std::process::Command::new(
+                    std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()),
+                )
+                .args(["build", "--profile", &profile, "-p", "operator"])
+                .current_dir(env!("CARGO_MANIFEST_DIR"))
+                .status()
+                .context("running cargo")?;
+                anyhow::ensure!(
+                    ok.success() && op.is_file(),
+                    "building the operator failed; build it with `cargo build --profile {profile} -p operator`"
+                );
+            }
+            let status = std::process::Command::new(&op)
+                .arg("soak")
+                .args(&args)
+                .status()
+                .with_context(|| format!("running {}", op.display()))?;
+            Ok(ExitCode::from(
+                status.code().unwrap_or(1).clamp(0, 255) as u8
+            ))
         }
         Command::Stop { config, socket } => {
             let path = socket_path(config, socket)?;

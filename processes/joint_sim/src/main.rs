@@ -86,7 +86,12 @@ impl Control {
             let text = String::from_utf8_lossy(&buf[..n]);
             let reply = match FaultCommand::parse(text.trim()) {
                 Ok(cmd) => {
-                    tracing::warn!("control: {}", text.trim());
+                    // Injections are warnings; the read-only status query is not.
+                    if cmd == FaultCommand::Status {
+                        tracing::debug!("control: status");
+                    } else {
+                        tracing::warn!("control: {}", text.trim());
+                    }
                     sim.apply(cmd, now)
                 }
                 Err(e) => format!("error: {e}"),

@@ -34,6 +34,7 @@ use transport::service::MapClient;
 use transport::{Flow, Runtime, Subscriber};
 
 mod scenario;
+mod soak;
 
 const LONG_ABOUT: &str = "\
 The operator process of rescue-grasp and its command line.
@@ -150,6 +151,48 @@ enum Cmd {
         #[arg(long, default_value_t = 10.0)]
         warmup: f64,
     },
+    /// Soak under faults: the whole pipeline for M minutes on a simulated scene with the
+    /// procedure repeating, while a fault injector SIGKILLs and SIGSTOPs each process in
+    /// turn, stops a drive's CAN heartbeat, raises a drive fault, takes the CAN interface
+    /// down and up, fills the recordings disk (a tmpfs mounted for the run: root needed)
+    /// and corrupts a recording before its replay. Reports per fault kind injected,
+    /// detected, recovered and the time to recover; frames lost on streams a fault did not
+    /// concern (must be 0); arm motion while its chain was faulted (must be none); CPU, RSS,
+    /// shared memory and recording rate per process and in total. Last line: the report as
+    /// JSON. Exit code 0 when every check held, 3 when one failed, 1 on an error.
+    Soak {
+        /// Length of the fault campaign, minutes.
+        #[arg(long, default_value_t = 3.0)]
+        minutes: f64,
+        /// Seed of the injection times and of the drives chosen.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Scene file.
+        #[arg(long, default_value = "config/scenes/clutter.toml")]
+        scene: PathBuf,
+        /// Object the repeating procedure grasps.
+        #[arg(long, default_value = "pipe")]
+        target: String,
+        /// Fault kinds, comma-separated, injected in this order in turn.
+        #[arg(long, value_delimiter = ',', value_parser = soak::FaultKind::parse,
+              default_value = "kill,stop,heartbeat,drive_fault,can_link,disk_full,mcap_corrupt")]
+        faults: Vec<soak::FaultKind>,
+        /// Size of the recordings tmpfs, MiB.
+        #[arg(long, default_value_t = 2048)]
+        recordings_mb: u64,
+        /// Longest a fault may take to be detected, and to recover, s.
+        #[arg(long, default_value_t = 30.0)]
+        recover_timeout: f64,
+        /// The repository's config folder (copied for the run).
+        #[arg(long, default_value = "config")]
+        config_dir: PathBuf,
+        /// Print only the JSON line on stdout.
+        #[arg(long)]
+        json: bool,
+        /// Keep the run's temporary configs and pipeline log.
+        #[arg(long)]
+        keep: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -202,6 +245,40 @@ fn main() -> ExitCode {
                 }
                 println!("{}", serde_json::to_string(&o)?);
                 Ok(if o.success {
+                    ExitCode::SUCCESS
+                } else {
+                    ExitCode::from(3)
+                })
+            }
+            Cmd::Soak {
+                minutes,
+                seed,
+                scene,
+                target,
+                faults,
+                recordings_mb,
+                recover_timeout,
+                config_dir,
+                json,
+                keep,
+            } => {
+                let settings = soak::Settings {
+                    minutes,
+                    seed,
+                    config_dir,
+                    scene,
+                    target,
+                    faults,
+                    recordings_mb,
+                    recover_timeout_s: recover_timeout,
+                    keep,
+                };
+                let r = soak::run(&settings)?;
+                if !json {
+                    soak::print_report(&r);
+                }
+                println!("{}", serde_json::to_string(&r)?);
+                Ok(if r.pass {
                     ExitCode::SUCCESS
                 } else {
                     ExitCode::from(3)
@@ -284,7 +361,7 @@ fn client_command(
         Cmd::Execute { rank } => CommandRequest::Execute { rank },
         Cmd::Abort => CommandRequest::Abort,
         Cmd::Reset => CommandRequest::Reset,
-        Cmd::Run | Cmd::Scenario { .. } => unreachable!("handled by the caller"),
+        Cmd::Run | Cmd::Scenario { .. } | Cmd::Soak { .. } => unreachable!("handled by the caller"),
     };
     let reply = client::command(addr, &request, token, timeout)?;
     if reply.accepted {

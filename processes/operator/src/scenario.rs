@@ -90,13 +90,20 @@ pub struct Settings {
 }
 
 /// The supervisor of a scenario; stopped (SIGTERM, then SIGKILL) when dropped.
-struct Pipeline {
+pub(crate) struct Pipeline {
     child: Child,
     dir: PathBuf,
     keep: bool,
     /// Files the instance leaves on purpose (fusion's crash-surviving map pool in
     /// /dev/shm), removed once the pipeline has stopped.
     residue: Vec<PathBuf>,
+}
+
+impl Pipeline {
+    /// The supervisor's pid.
+    pub(crate) fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
 }
 
 impl Drop for Pipeline {
@@ -121,10 +128,7 @@ impl Drop for Pipeline {
             let _ = std::fs::remove_file(f);
         }
         if self.keep {
-            eprintln!(
-                "scenario: configs and pipeline log kept in {}",
-                self.dir.display()
-            );
+            eprintln!("configs and pipeline log kept in {}", self.dir.display());
         } else {
             let _ = std::fs::remove_dir_all(&self.dir);
         }
@@ -146,7 +150,7 @@ fn copy_dir(from: &Path, to: &Path) -> std::io::Result<()> {
 }
 
 /// Rewrites the TOML file `path` with `edit` applied to its table.
-fn patch_toml(path: &Path, edit: impl FnOnce(&mut toml::Table)) -> anyhow::Result<()> {
+pub(crate) fn patch_toml(path: &Path, edit: impl FnOnce(&mut toml::Table)) -> anyhow::Result<()> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
     let mut t: toml::Table = text
@@ -157,14 +161,14 @@ fn patch_toml(path: &Path, edit: impl FnOnce(&mut toml::Table)) -> anyhow::Resul
         .with_context(|| format!("writing {}", path.display()))
 }
 
-fn section<'a>(t: &'a mut toml::Table, key: &str) -> &'a mut toml::Table {
+pub(crate) fn section<'a>(t: &'a mut toml::Table, key: &str) -> &'a mut toml::Table {
     t.entry(key.to_string())
         .or_insert_with(|| toml::Value::Table(toml::Table::new()))
         .as_table_mut()
         .expect("a table")
 }
 
-fn interrupted() -> anyhow::Result<()> {
+pub(crate) fn interrupted() -> anyhow::Result<()> {
     if transport::shutdown_requested() {
         bail!("interrupted (SIGINT/SIGTERM): stopping the pipeline");
     }
@@ -203,7 +207,7 @@ fn supervisor_binary() -> anyhow::Result<PathBuf> {
     Ok(sup)
 }
 
-fn status(addr: std::net::SocketAddr) -> anyhow::Result<serde_json::Value> {
+pub(crate) fn status(addr: std::net::SocketAddr) -> anyhow::Result<serde_json::Value> {
     let a = client::request(
         addr,
         "GET",
@@ -218,7 +222,10 @@ fn status(addr: std::net::SocketAddr) -> anyhow::Result<serde_json::Value> {
     Ok(serde_json::from_slice(&a.body)?)
 }
 
-fn command(addr: std::net::SocketAddr, req: &CommandRequest) -> anyhow::Result<CommandReply> {
+pub(crate) fn command(
+    addr: std::net::SocketAddr,
+    req: &CommandRequest,
+) -> anyhow::Result<CommandReply> {
     let reply = client::command(addr, req, None, Duration::from_secs(10))?;
     if !reply.accepted {
         bail!("the operator refused: {}", reply.message);
@@ -226,7 +233,7 @@ fn command(addr: std::net::SocketAddr, req: &CommandRequest) -> anyhow::Result<C
     Ok(reply)
 }
 
-fn phase_of(v: &serde_json::Value) -> (String, String) {
+pub(crate) fn phase_of(v: &serde_json::Value) -> (String, String) {
     let p = &v["procedure"];
     (
         p["phase"].as_str().unwrap_or("?").to_string(),
@@ -236,7 +243,7 @@ fn phase_of(v: &serde_json::Value) -> (String, String) {
 
 /// The target's centre: the mean of its primitives' positions (world frame; a capsule
 /// chain's position is the mean of its points).
-fn target_centre(scene: &Scene, label: u16) -> [f64; 3] {
+pub(crate) fn target_centre(scene: &Scene, label: u16) -> [f64; 3] {
     let ps: Vec<_> = scene
         .primitives
         .iter()
@@ -258,48 +265,61 @@ fn target_centre(scene: &Scene, label: u16) -> [f64; 3] {
     [c.x, c.y, c.z]
 }
 
-/// Runs one scenario (see the module docs).
-pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outcome> {
-    // Ctrl-C or SIGTERM ends the waits below; the pipeline is stopped on the way out.
-    transport::install_signal_handling();
-    let scene = Scene::load(scene_path)
-        .with_context(|| format!("loading the scene {}", scene_path.display()))?;
-    let names: Vec<&str> = scene
-        .instances
-        .iter()
-        .filter(|i| !i.support)
-        .map(|i| i.name.as_str())
-        .collect();
-    let label = scene.label_of(target).with_context(|| {
-        format!(
-            "{}: no object `{target}` (objects: {})",
-            scene_path.display(),
-            names.join(", ")
-        )
-    })?;
-    let robot_cfg_path = s.config_dir.join("robots/rescue_arm.toml");
-    let (robot, robot_cfg) = robot_model::load_robot_config(&robot_cfg_path, &[])
-        .with_context(|| format!("loading {}", robot_cfg_path.display()))?;
-    let judge = GraspJudge::new(&robot, &scene, JudgeParams::default())
-        .map_err(|e| anyhow::anyhow!("setting up the grasp judge: {e}"))?;
+/// What [`start_instance`] sets up.
+pub(crate) struct InstanceOptions<'a> {
+    /// `scenario` or `soak`: names the temporary folder, the pipeline and log lines.
+    pub kind: &'a str,
+    /// The repository's `config/` folder (copied).
+    pub config_dir: &'a Path,
+    /// The scene camera ingest renders.
+    pub scene: &'a Path,
+    /// Where the recorder writes.
+    pub recordings: &'a Path,
+    /// Keep the temporary folder afterwards.
+    pub keep: bool,
+    /// Further edits of the copied config folder before the pipeline starts.
+    pub patch: &'a dyn Fn(&Path) -> anyhow::Result<()>,
+}
 
-    // 1. The private configuration.
+/// A private pipeline instance under its own supervisor; stopped when dropped.
+pub(crate) struct Instance {
+    /// The copied config folder.
+    pub cfg: PathBuf,
+    /// The temporary folder (configs, pipeline log).
+    pub dir: PathBuf,
+    /// The instance's tag: service prefix, iceoryx2 prefix (`<tag>_`), pipeline name suffix.
+    pub tag: String,
+    /// The operator's HTTP API.
+    pub addr: std::net::SocketAddr,
+    /// The supervisor's output.
+    pub log: PathBuf,
+    /// The recordings folder (absolute).
+    pub recordings: PathBuf,
+    /// The supervisor; stops the pipeline when dropped.
+    pub pipeline: Pipeline,
+}
+
+/// A private copy of `config/` in a temporary folder, with the scene put into camera
+/// ingest's config, a pipeline name, service prefix and iceoryx2 prefix of its own and a
+/// free port for the operator; then `supervisor run` on it.
+pub(crate) fn start_instance(o: &InstanceOptions<'_>) -> anyhow::Result<Instance> {
+    let kind = o.kind;
     let tag = format!(
-        "sc{}x{}",
+        "{}{}x{}",
+        &kind[..2],
         std::process::id(),
         shared_types::now_ns() % 1_000_000
     );
-    let dir = std::env::temp_dir().join(format!("rescue-grasp-scenario-{tag}"));
+    let dir = std::env::temp_dir().join(format!("rescue-grasp-{kind}-{tag}"));
     let cfg = dir.join("config");
-    copy_dir(&s.config_dir, &cfg)
-        .with_context(|| format!("copying {} to {}", s.config_dir.display(), cfg.display()))?;
-    let scene_abs = std::fs::canonicalize(scene_path)?;
+    copy_dir(o.config_dir, &cfg)
+        .with_context(|| format!("copying {} to {}", o.config_dir.display(), cfg.display()))?;
+    let scene_abs = std::fs::canonicalize(o.scene)
+        .with_context(|| format!("the scene {}", o.scene.display()))?;
+    let name = format!("{kind}-{tag}");
     patch_toml(&cfg.join("pipeline.toml"), |t| {
         let p = section(t, "pipeline");
-        p.insert(
-            "name".into(),
-            toml::Value::String(format!("scenario-{tag}")),
-        );
+        p.insert("name".into(), toml::Value::String(name.clone()));
         p.insert("service_prefix".into(), toml::Value::String(tag.clone()));
         p.insert("iox_prefix".into(), toml::Value::String(format!("{tag}_")));
     })?;
@@ -319,8 +339,9 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
             toml::Value::String(ui.display().to_string()),
         );
     })?;
-    std::fs::create_dir_all(&s.recordings)?;
-    let recordings = std::fs::canonicalize(&s.recordings)?;
+    (o.patch)(&cfg)?;
+    std::fs::create_dir_all(o.recordings)?;
+    let recordings = std::fs::canonicalize(o.recordings)?;
 
     // Fusion's map pool of this instance (see fusion's `pool_path`), unless the copied
     // fusion.toml names another one.
@@ -333,11 +354,8 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
                 .and_then(|p| p.as_str())
                 .map(PathBuf::from)
         })
-        .unwrap_or_else(|| {
-            PathBuf::from(format!("/dev/shm/rescue-grasp-fusion-scenario-{tag}.pool"))
-        });
+        .unwrap_or_else(|| PathBuf::from(format!("/dev/shm/rescue-grasp-fusion-{name}.pool")));
 
-    // 2. The pipeline.
     let sup = supervisor_binary()?;
     let log = dir.join("pipeline.log");
     let out = std::fs::File::create(&log)?;
@@ -353,33 +371,31 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
         .stderr(out)
         .spawn()
         .with_context(|| format!("starting {}", sup.display()))?;
-    let _pipeline = Pipeline {
+    let pipeline = Pipeline {
         child,
         dir: dir.clone(),
-        keep: s.keep,
+        keep: o.keep,
         residue: vec![fusion_pool],
     };
     eprintln!(
-        "scenario: pipeline `scenario-{tag}` starting (log {}), operator UI on http://127.0.0.1:{port}/",
+        "{kind}: pipeline `{name}` starting (log {}), operator UI on http://127.0.0.1:{port}/",
         log.display()
     );
-    let addr = std::net::SocketAddr::from(([127, 0, 0, 1], port));
-    let stage = Duration::from_secs(s.stage_timeout_s);
-    let mut outcome = Outcome {
-        success: false,
-        scene: scene_path.display().to_string(),
-        target: target.to_string(),
-        views: 0,
-        segment: None,
-        normals_outward: None,
-        stage_ms: StageMs::default(),
-        phase: String::new(),
-        detail: String::new(),
-        verdict: None,
-        recordings: recordings.display().to_string(),
-    };
-    // A first build of the process binaries can take minutes: wait for the operator's API
-    // with progress, as long as the supervisor lives.
+    Ok(Instance {
+        cfg,
+        dir,
+        tag,
+        addr: std::net::SocketAddr::from(([127, 0, 0, 1], port)),
+        log,
+        recordings,
+        pipeline,
+    })
+}
+
+/// Waits until every process reports `running` to the operator (a first build of the
+/// process binaries can take minutes: progress is shown as long as the supervisor lives).
+pub(crate) fn wait_healthy(inst: &Instance, stage: Duration) -> anyhow::Result<()> {
+    let (addr, log) = (inst.addr, &inst.log);
     let started = Instant::now();
     let mut next_note = started + Duration::from_secs(15);
     let mut api_up: Option<Instant> = None;
@@ -414,16 +430,72 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
         if Instant::now() > next_note {
             next_note = Instant::now() + Duration::from_secs(15);
             eprintln!(
-                "scenario: waiting for the pipeline ({:.0} s; building binaries on first use)",
+                "{}: waiting for the pipeline ({:.0} s; building binaries on first use)",
+                inst.tag,
                 started.elapsed().as_secs_f64()
             );
         }
         std::thread::sleep(Duration::from_millis(250));
     }
     eprintln!(
-        "scenario: pipeline up in {:.1} s",
+        "{}: pipeline up in {:.1} s",
+        inst.tag,
         started.elapsed().as_secs_f64()
     );
+    Ok(())
+}
+
+/// Runs one scenario (see the module docs).
+pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outcome> {
+    // Ctrl-C or SIGTERM ends the waits below; the pipeline is stopped on the way out.
+    transport::install_signal_handling();
+    let scene = Scene::load(scene_path)
+        .with_context(|| format!("loading the scene {}", scene_path.display()))?;
+    let names: Vec<&str> = scene
+        .instances
+        .iter()
+        .filter(|i| !i.support)
+        .map(|i| i.name.as_str())
+        .collect();
+    let label = scene.label_of(target).with_context(|| {
+        format!(
+            "{}: no object `{target}` (objects: {})",
+            scene_path.display(),
+            names.join(", ")
+        )
+    })?;
+    let robot_cfg_path = s.config_dir.join("robots/rescue_arm.toml");
+    let (robot, robot_cfg) = robot_model::load_robot_config(&robot_cfg_path, &[])
+        .with_context(|| format!("loading {}", robot_cfg_path.display()))?;
+    let judge = GraspJudge::new(&robot, &scene, JudgeParams::default())
+        .map_err(|e| anyhow::anyhow!("setting up the grasp judge: {e}"))?;
+
+    // 1.-2. The private configuration and the pipeline.
+    let inst = start_instance(&InstanceOptions {
+        kind: "scenario",
+        config_dir: &s.config_dir,
+        scene: scene_path,
+        recordings: &s.recordings,
+        keep: s.keep,
+        patch: &|_| Ok(()),
+    })?;
+    let (cfg, addr) = (inst.cfg.clone(), inst.addr);
+    let recordings = inst.recordings.clone();
+    let stage = Duration::from_secs(s.stage_timeout_s);
+    let mut outcome = Outcome {
+        success: false,
+        scene: scene_path.display().to_string(),
+        target: target.to_string(),
+        views: 0,
+        segment: None,
+        normals_outward: None,
+        stage_ms: StageMs::default(),
+        phase: String::new(),
+        detail: String::new(),
+        verdict: None,
+        recordings: recordings.display().to_string(),
+    };
+    wait_healthy(&inst, stage)?;
 
     let pipeline_cfg = transport::LoadedConfig::load(&cfg.join("pipeline.toml"))?;
     let node = transport::create_node(
