@@ -1,12 +1,18 @@
 //! Payloads of the map's request-response services, answered by the fusion process.
 //!
-//! Two iceoryx2 request-response services, under the pipeline's service prefix
-//! ([`POINTS_SERVICE`], [`MESH_SERVICE`]):
+//! Three iceoryx2 request-response services, under the pipeline's service prefix
+//! ([`POINTS_SERVICE`], [`MESH_SERVICE`], [`BLOCKS_SERVICE`]):
 //!
 //! | service | request | response payload | response user header |
 //! | --- | --- | --- | --- |
 //! | `<prefix>/fusion/points` | [`PointsRequest`] | `[SurfacePoint]` (dynamic slice) | [`MapResponseHeader`] |
 //! | `<prefix>/fusion/mesh` | [`MeshRequest`] | `[MeshTriangle]` (dynamic slice) | [`MapResponseHeader`] |
+//! | `<prefix>/fusion/blocks` | [`BlocksRequest`] | `[VoxelBlock]` (dynamic slice) | [`MapResponseHeader`] |
+//!
+//! The blocks service is for late joiners: `map_blocks` carries only the blocks each frame
+//! changed, so a subscriber that starts (or restarts) after the map was built pages through
+//! every block here (`first_block` 0, then `first_block + item_count` until `block_count`)
+//! and applies `map_blocks` meanwhile; a block changed between pages also comes on the topic.
 //!
 //! Responses are iceoryx2 dynamic slices (one response per request, sized to the answer; the
 //! server's shared memory starts at `initial_points`/`initial_triangles` elements and grows
@@ -23,6 +29,8 @@ use iceoryx2::prelude::ZeroCopySend;
 pub const POINTS_SERVICE: &str = "fusion/points";
 /// Service name, below the pipeline's service prefix, of the mesh service.
 pub const MESH_SERVICE: &str = "fusion/mesh";
+/// Service name, below the pipeline's service prefix, of the blocks service.
+pub const BLOCKS_SERVICE: &str = "fusion/blocks";
 
 /// `PointsRequest::flags`: also return the scene points within `scene_radius_m`.
 pub const POINTS_WITH_SCENE: u32 = 1;
@@ -47,6 +55,21 @@ pub struct PointsRequest {
     pub scene_radius_m: f32,
     /// Reserved, zero.
     pub reserved: u32,
+}
+
+/// A page of the map's blocks (for a process that joins after the map was built).
+#[repr(C)]
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, bytemuck::Pod, bytemuck::Zeroable, ZeroCopySend,
+)]
+#[type_name("rescue_grasp/BlocksRequest/v1")]
+pub struct BlocksRequest {
+    /// Index of the first block of the page in fusion's block order (0 .. `block_count`).
+    pub first_block: u32,
+    /// Most blocks in the answer (the server may send fewer; `item_count` says how many).
+    pub max_blocks: u32,
+    /// Reserved, zero.
+    pub reserved: [u32; 2],
 }
 
 /// A triangle mesh for display.

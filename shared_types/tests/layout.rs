@@ -146,6 +146,9 @@ fn map_service_payloads() {
     check!(MeshRequest, 16, 4, "rescue_grasp/MeshRequest/v1", [
         segment_id => 0, flags => 4, reserved => 8,
     ]);
+    check!(BlocksRequest, 16, 4, "rescue_grasp/BlocksRequest/v1", [
+        first_block => 0, max_blocks => 4, reserved => 8,
+    ]);
     check!(SurfacePoint, 32, 4, "rescue_grasp/SurfacePoint/v1", [
         position_m => 0, normal => 12, label => 24, confidence => 28,
     ]);

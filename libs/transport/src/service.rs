@@ -14,9 +14,10 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::{event, request_response};
+use shared_types::VoxelBlock;
 use shared_types::map_service::{
-    MESH_SERVICE, MapResponseHeader, MeshRequest, MeshTriangle, POINTS_SERVICE, PointsRequest,
-    SurfacePoint,
+    BLOCKS_SERVICE, BlocksRequest, MESH_SERVICE, MapResponseHeader, MeshRequest, MeshTriangle,
+    POINTS_SERVICE, PointsRequest, SurfacePoint,
 };
 
 use crate::{IoxService, PipelineConfig};
@@ -336,6 +337,7 @@ where
 pub struct MapClient {
     points: ServiceClient<PointsRequest, SurfacePoint, MapResponseHeader>,
     mesh: ServiceClient<MeshRequest, MeshTriangle, MapResponseHeader>,
+    blocks: ServiceClient<BlocksRequest, VoxelBlock, MapResponseHeader>,
 }
 
 impl core::fmt::Debug for MapClient {
@@ -343,6 +345,7 @@ impl core::fmt::Debug for MapClient {
         f.debug_struct("MapClient")
             .field("points", &self.points.name())
             .field("mesh", &self.mesh.name())
+            .field("blocks", &self.blocks.name())
             .finish()
     }
 }
@@ -353,6 +356,7 @@ impl MapClient {
         Ok(Self {
             points: ServiceClient::create(node, service_name(pipeline, POINTS_SERVICE))?,
             mesh: ServiceClient::create(node, service_name(pipeline, MESH_SERVICE))?,
+            blocks: ServiceClient::create(node, service_name(pipeline, BLOCKS_SERVICE))?,
         })
     }
 
@@ -374,5 +378,45 @@ impl MapClient {
         out: &mut Vec<MeshTriangle>,
     ) -> Result<MapResponseHeader, ServiceError> {
         self.mesh.call(req, timeout, out)
+    }
+
+    /// Asks for one page of the map's blocks; fills `out`.
+    pub fn blocks(
+        &self,
+        req: BlocksRequest,
+        timeout: Duration,
+        out: &mut Vec<VoxelBlock>,
+    ) -> Result<MapResponseHeader, ServiceError> {
+        self.blocks.call(req, timeout, out)
+    }
+
+    /// Every block of the map, page by page (`page` blocks each, `timeout` per page), each
+    /// handed to `apply` with the map's voxel size. Returns the number of blocks. The map
+    /// may change while paging: what changes meanwhile also comes on `map_blocks`.
+    pub fn all_blocks(
+        &self,
+        page: u32,
+        timeout: Duration,
+        mut apply: impl FnMut(f32, &VoxelBlock),
+    ) -> Result<usize, ServiceError> {
+        let mut out = Vec::new();
+        let mut first = 0u32;
+        let mut n = 0usize;
+        loop {
+            let req = BlocksRequest {
+                first_block: first,
+                max_blocks: page.max(1),
+                reserved: [0; 2],
+            };
+            let h = self.blocks(req, timeout, &mut out)?;
+            for b in &out {
+                apply(h.voxel_size_m, b);
+            }
+            n += out.len();
+            first += out.len() as u32;
+            if out.is_empty() || first >= h.block_count {
+                return Ok(n);
+            }
+        }
     }
 }

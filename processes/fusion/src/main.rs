@@ -19,7 +19,8 @@ use fusion::pool::{Pool, PoolError};
 use fusion::surface::{Point, PointQuery, query_points};
 use fusion::tsdf::{DepthView, LabelView, MapParams, SegmentScratch, TsdfMap};
 use shared_types::map_service::{
-    self as protocol, MapResponseHeader, MeshRequest, MeshTriangle, PointsRequest, SurfacePoint,
+    self as protocol, BlocksRequest, MapResponseHeader, MeshRequest, MeshTriangle, PointsRequest,
+    SurfacePoint,
 };
 use shared_types::{
     DepthFrame, FrameId, HealthState, LabelFrame, MAX_BLOCKS_PER_BATCH, MAX_DEPTH_PIXELS,
@@ -446,9 +447,10 @@ fn run_process(config: &FusionConfig, config_path: &Path, args: &RunArgs) -> any
     // The state after a restart, for late subscribers.
     out.publish_segments(engine.map(), shared_types::now_ns())?;
     let mut inputs: Vec<&dyn Input> = vec![&depth_sub, &label_sub, &cmd_sub];
-    if let Some((p, m)) = &servers {
-        inputs.push(p);
-        inputs.push(m);
+    if let Some(s) = &servers {
+        inputs.push(&s.points);
+        inputs.push(&s.mesh);
+        inputs.push(&s.blocks);
     }
     let started = Instant::now();
     let mut queries = Queries::default();
@@ -498,8 +500,8 @@ fn run_process(config: &FusionConfig, config_path: &Path, args: &RunArgs) -> any
         if let Some(e) = failure {
             return Err(e.into());
         }
-        if let Some((points, mesh)) = &servers {
-            queries.serve(engine.map(), points, mesh, max_items)?;
+        if let Some(s) = &servers {
+            queries.serve(engine.map(), s, max_items)?;
         }
         let map = engine.map();
         rt.set_state(
@@ -560,6 +562,7 @@ struct Queries {
     mesh: Mesh,
     mesh_scratch: MeshScratch,
     triangle_items: Vec<MeshTriangle>,
+    block_items: Vec<shared_types::VoxelBlock>,
     segments: Vec<SegmentInfo>,
     seg_scratch: SegmentScratch,
 }
@@ -585,10 +588,24 @@ impl Queries {
     fn serve(
         &mut self,
         map: &TsdfMap,
-        points: &fusion::service::PointsPort,
-        mesh: &fusion::service::MeshPort,
+        servers: &fusion::service::Servers,
         max_items: usize,
     ) -> anyhow::Result<()> {
+        let (points, mesh) = (&servers.points, &servers.mesh);
+        let mut block_items = std::mem::take(&mut self.block_items);
+        servers
+            .blocks
+            .serve(&mut block_items, |req: &BlocksRequest, items| {
+                let mut h = self.header(map, 0, false);
+                let total = map.slot_count();
+                let first = (req.first_block as usize).min(total);
+                let n = (req.max_blocks.min(fusion::service::MAX_BLOCKS_PER_PAGE) as usize)
+                    .min(total - first);
+                items.extend((first..first + n).map(|slot| *map.block(slot)));
+                h.item_count = n as u32;
+                h
+            })?;
+        self.block_items = block_items;
         let mut point_items = std::mem::take(&mut self.point_items);
         points.serve(&mut point_items, |req: &PointsRequest, items| {
             let t0 = Instant::now();

@@ -4,9 +4,10 @@
 //! client ([`transport::service::MapClient`]) live in `transport`.
 
 use iceoryx2::prelude::*;
+use shared_types::VoxelBlock;
 use shared_types::map_service::{
-    MESH_SERVICE, MapResponseHeader, MeshRequest, MeshTriangle, POINTS_SERVICE, PointsRequest,
-    SurfacePoint,
+    BLOCKS_SERVICE, BlocksRequest, MESH_SERVICE, MapResponseHeader, MeshRequest, MeshTriangle,
+    POINTS_SERVICE, PointsRequest, SurfacePoint,
 };
 use transport::service::ServicePort;
 pub use transport::service::{MapClient, ServiceError, service_name};
@@ -18,22 +19,43 @@ use crate::mesh::Mesh;
 pub type PointsPort = ServicePort<PointsRequest, SurfacePoint, MapResponseHeader>;
 /// The mesh service's server port.
 pub type MeshPort = ServicePort<MeshRequest, MeshTriangle, MapResponseHeader>;
+/// The blocks service's server port.
+pub type BlocksPort = ServicePort<BlocksRequest, VoxelBlock, MapResponseHeader>;
 
-/// Creates the server ports of both services.
+/// The server ports of the map services.
+#[derive(Debug)]
+pub struct Servers {
+    /// Surface points of a segment.
+    pub points: PointsPort,
+    /// Triangle meshes.
+    pub mesh: MeshPort,
+    /// Pages of the map's blocks.
+    pub blocks: BlocksPort,
+}
+
+/// Most blocks in one answer of the blocks service (8 KiB each).
+pub const MAX_BLOCKS_PER_PAGE: u32 = 512;
+
+/// Creates the server ports of the three services.
 pub fn create_servers(
     node: &Node<IoxService>,
     pipeline: &PipelineConfig,
     initial_points: usize,
     initial_triangles: usize,
-) -> Result<(PointsPort, MeshPort), ServiceError> {
-    Ok((
-        PointsPort::create(node, service_name(pipeline, POINTS_SERVICE), initial_points)?,
-        MeshPort::create(
+) -> Result<Servers, ServiceError> {
+    Ok(Servers {
+        points: PointsPort::create(node, service_name(pipeline, POINTS_SERVICE), initial_points)?,
+        mesh: MeshPort::create(
             node,
             service_name(pipeline, MESH_SERVICE),
             initial_triangles,
         )?,
-    ))
+        blocks: BlocksPort::create(
+            node,
+            service_name(pipeline, BLOCKS_SERVICE),
+            MAX_BLOCKS_PER_PAGE as usize,
+        )?,
+    })
 }
 
 /// Rebuilds an indexed mesh from a triangle soup (vertices shared by bit-identical position).

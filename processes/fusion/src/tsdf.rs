@@ -1762,18 +1762,7 @@ impl TsdfMap {
     /// An order-independent checksum of the committed blocks (block index and every voxel
     /// bit), for comparing maps.
     pub fn checksum(&self) -> u64 {
-        let mut sum = 0u64;
-        for slot in 0..self.slot_count() {
-            let bytes = bytemuck::bytes_of(self.pool.block(slot));
-            let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-            for chunk in bytes.chunks_exact(8) {
-                let v = u64::from_le_bytes(chunk.try_into().expect("8 bytes"));
-                h = (h ^ v).wrapping_mul(0x0000_0100_0000_01b3);
-                h ^= h >> 29;
-            }
-            sum = sum.wrapping_add(h);
-        }
-        sum
+        blocks_checksum((0..self.slot_count()).map(|slot| self.pool.block(slot)))
     }
 
     /// Voxels with a weight of at least `surface_min_weight`.
@@ -1801,6 +1790,22 @@ impl TsdfMap {
 
     /// Number of voxels per block.
     pub const VOXELS: usize = VOXELS_PER_BLOCK;
+}
+
+/// The order-independent checksum of a set of blocks ([`TsdfMap::checksum`] of a map holding
+/// exactly them): blocks received from the map services can be compared with the map.
+pub fn blocks_checksum<'a>(blocks: impl IntoIterator<Item = &'a VoxelBlock>) -> u64 {
+    let mut sum = 0u64;
+    for b in blocks {
+        let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+        for chunk in bytemuck::bytes_of(b).chunks_exact(8) {
+            let v = u64::from_le_bytes(chunk.try_into().expect("8 bytes"));
+            h = (h ^ v).wrapping_mul(0x0000_0100_0000_01b3);
+            h ^= h >> 29;
+        }
+        sum = sum.wrapping_add(h);
+    }
+    sum
 }
 
 #[cfg(test)]

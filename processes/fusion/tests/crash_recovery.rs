@@ -384,6 +384,22 @@ fn sigkill_keeps_every_integrated_frame() {
     );
     assert_eq!(after.block_count, before.block_count);
     assert_eq!(after.label_frames, 4);
+    // A late joiner (a restarted planner) pages through every block: the same map.
+    let mut fetched = Vec::new();
+    let n = feeder
+        .client
+        .all_blocks(100, Duration::from_secs(20), |voxel, b| {
+            assert_eq!(voxel, rig.config.tsdf.voxel_size_m);
+            fetched.push(*b);
+        })
+        .unwrap();
+    assert_eq!(n, after.block_count as usize);
+    assert!(n > 100, "several pages of 100: {n}");
+    assert_eq!(
+        fusion::tsdf::blocks_checksum(&fetched),
+        after.map_checksum,
+        "the blocks service sends the map's blocks"
+    );
     assert_eq!(
         feeder.latest_segments(),
         table_before,

@@ -523,6 +523,36 @@ fn run_process(config: &PlannerConfig, config_dir: &Path) -> anyhow::Result<()> 
         tracing::info!(scene = %path.display(), shapes = stats.shapes, "environment from the scene");
         state.planner.set_environment(env);
     } else {
+        if map_sub.is_some() {
+            // `map_blocks` carries changed blocks only: a planner that (re)starts after the
+            // map was built gets the rest from fusion's blocks service (subscribed first, so
+            // nothing changed meanwhile is missed).
+            let env_cfg = config.environment.clone();
+            let t0 = Instant::now();
+            let fetched = transport::service::MapClient::new(rt.node(), &pipeline)
+                .map_err(anyhow::Error::from)
+                .and_then(|c| {
+                    c.all_blocks(512, Duration::from_secs(3), |voxel, b| {
+                        state.map.apply_block(
+                            f64::from(voxel),
+                            b,
+                            env_cfg.map_min_weight,
+                            env_cfg.map_occupied_tsdf_voxels,
+                        );
+                    })
+                    .map_err(anyhow::Error::from)
+                });
+            match fetched {
+                Ok(n) => tracing::info!(
+                    blocks = n,
+                    ms = t0.elapsed().as_secs_f64() * 1e3,
+                    "map blocks fetched from fusion"
+                ),
+                Err(e) => tracing::warn!(
+                    "no map from fusion's blocks service ({e:#}); the map starts from the                      blocks published from now on"
+                ),
+            }
+        }
         state.rebuild_map();
     }
     let mut inputs: Vec<&dyn Input> = vec![&joint_states, &server];
