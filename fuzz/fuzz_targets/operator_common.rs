@@ -243,10 +243,15 @@ pub fn check(cfg: &ServerSection, raw: &[u8], req: &RawRequest<'_>, answer: Answ
         return;
     };
     if denied {
-        assert_eq!(r.status, 401, "answered {} without the token", r.status);
+        // Refused for the token, or earlier as a cross-site request.
+        assert!(
+            [401, 403, 415].contains(&r.status),
+            "answered {} without the token",
+            r.status
+        );
     }
     assert!(
-        [200, 400, 401, 404, 405, 409, 502, 503, 504].contains(&r.status),
+        [200, 400, 401, 403, 404, 405, 409, 415, 502, 503, 504].contains(&r.status),
         "status {}",
         r.status
     );

@@ -51,7 +51,14 @@ fuzz_target!(|data: &[u8]| {
             common::encode_uri_component(&cfg.access_token)
         )
     };
-    req.headers.retain(|h| !h.field.equiv("Authorization"));
+    // From the UI's own page: its origin, a loopback Host.
+    req.headers.retain(|h| {
+        !h.field.equiv("Authorization") && !h.field.equiv("Origin") && !h.field.equiv("Host")
+    });
+    for (k, v) in [("Host", "127.0.0.1:8088"), ("Origin", "http://127.0.0.1:8088")] {
+        req.headers
+            .push(tiny_http::Header::from_bytes(k.as_bytes(), v.as_bytes()).expect("a header"));
+    }
     let upgrade_headers = req
         .header("Upgrade")
         .is_some_and(|u| u.eq_ignore_ascii_case("websocket"))

@@ -339,6 +339,10 @@ pub fn answer(
     remote: Option<&SocketAddr>,
 ) -> Answer {
     let (path, query) = url.split_once('?').unwrap_or((url, ""));
+    if let Some(refused) = foreign(cfg, method, path, headers) {
+        tracing::warn!(remote = ?remote, path, "request refused: {}", refused.1);
+        return Answer::Respond(error(refused.0, refused.1));
+    }
     if !authorized(
         &cfg.access_token,
         header_value(headers, "Authorization"),
@@ -454,6 +458,70 @@ fn mesh(query: &str, backend: &dyn Backend) -> Response<std::io::Cursor<Vec<u8>>
 
 /// The checks of a WebSocket upgrade request (after the token): an `Upgrade: websocket`
 /// header and a `Sec-WebSocket-Key`.
+/// What a web page of another site could make the operator's browser send, refused with
+/// the status and why: a `Host` that is not this computer while the server is on loopback
+/// (DNS rebinding), an `Origin` that is not this server (cross-site requests and WebSocket
+/// reads), a command without `Content-Type: application/json` (the one kind of POST a page
+/// can send cross-site without asking first). The CLI and the UI pass every check.
+pub fn foreign(
+    cfg: &ServerSection,
+    method: &Method,
+    path: &str,
+    headers: &[Header],
+) -> Option<(u16, String)> {
+    let host = header_value(headers, "Host");
+    if cfg.bind.is_loopback()
+        && let Some(h) = host
+        && !loopback_host(h)
+    {
+        return Some((
+            403,
+            format!("Host `{h}` is not this computer (the server listens on loopback)"),
+        ));
+    }
+    if let Some(origin) = header_value(headers, "Origin") {
+        let site = origin
+            .strip_prefix("http://")
+            .or_else(|| origin.strip_prefix("https://"));
+        if !site.is_some_and(|o| host.is_some_and(|h| o.eq_ignore_ascii_case(h))) {
+            return Some((403, format!("cross-site request from `{origin}` refused")));
+        }
+    }
+    if *method == Method::Post && path == "/api/command" {
+        let json = header_value(headers, "Content-Type").is_some_and(|c| {
+            c.split(';')
+                .next()
+                .is_some_and(|t| t.trim().eq_ignore_ascii_case("application/json"))
+        });
+        if !json {
+            return Some((
+                415,
+                "POST /api/command needs Content-Type: application/json".into(),
+            ));
+        }
+    }
+    None
+}
+
+/// Whether a `Host` header names this computer: `localhost` or a loopback address, with or
+/// without a port.
+fn loopback_host(h: &str) -> bool {
+    let name = match h.strip_prefix('[') {
+        Some(v6) => v6.split(']').next().unwrap_or(""),
+        None => h.rsplit_once(':').map_or(h, |(n, port)| {
+            if port.bytes().all(|b| b.is_ascii_digit()) {
+                n
+            } else {
+                h
+            }
+        }),
+    };
+    name.eq_ignore_ascii_case("localhost")
+        || name
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
 fn upgrade(headers: &[Header]) -> Answer {
     let key = header_value(headers, "Sec-WebSocket-Key");
     let upgrade =
@@ -674,7 +742,8 @@ mod tests {
             (code, ct.as_str(), body.as_slice()),
             (200, "application/json", &br#"{"status":1}"#[..])
         );
-        let cmd = |body: &[u8]| ask(&cfg, "POST", "/api/command", &[], body);
+        let json = [("Content-Type", "application/json")];
+        let cmd = |body: &[u8]| ask(&cfg, "POST", "/api/command", &json, body);
         let (code, _, body) = cmd(br#"{"command":"abort"}"#);
         assert_eq!(code, 200);
         let reply: CommandReply = serde_json::from_slice(&body).unwrap();
@@ -703,6 +772,70 @@ mod tests {
         assert_eq!(ask(&cfg, "POST", "/api/ws", &[], b"").0, 405);
         assert_eq!(ask(&cfg, "GET", "/api/nothing", &[], b"").0, 404);
         assert_eq!(ask(&cfg, "PUT", "/index.html", &[], b"").0, 405);
+    }
+
+    #[test]
+    fn requests_another_site_could_send_are_refused() {
+        let cfg = ServerSection::default();
+        let abort = br#"{"command":"abort"}"#;
+        let post = |headers: &[(&str, &str)]| ask(&cfg, "POST", "/api/command", headers, abort);
+        let json = ("Content-Type", "application/json; charset=utf-8");
+        // The CLI (no Origin) and the UI (its own origin) pass.
+        assert_eq!(post(&[("Host", "127.0.0.1:8088"), json]).0, 200);
+        let ui = [
+            ("Host", "localhost:8088"),
+            ("Origin", "http://localhost:8088"),
+            json,
+        ];
+        assert_eq!(post(&ui).0, 200);
+        assert_eq!(post(&[("Host", "[::1]:8088"), json]).0, 200);
+        // A page's form or no-preflight fetch: text/plain.
+        let (code, _, body) = post(&[("Host", "127.0.0.1:8088"), ("Content-Type", "text/plain")]);
+        assert!(code == 415 && error_text(&body).contains("application/json"));
+        assert_eq!(post(&[("Host", "127.0.0.1:8088")]).0, 415);
+        // Another origin, also for reading the status or the WebSocket.
+        let evil = [
+            ("Host", "127.0.0.1:8088"),
+            ("Origin", "http://evil.example"),
+            json,
+        ];
+        let (code, _, body) = post(&evil);
+        assert!(code == 403 && error_text(&body).contains("evil.example"));
+        assert_eq!(ask(&cfg, "GET", "/api/status", &evil, b"").0, 403);
+        let ws = [
+            ("Host", "127.0.0.1:8088"),
+            ("Origin", "null"),
+            ("Upgrade", "websocket"),
+            ("Sec-WebSocket-Key", "dGhlIHNhbXBsZSBub25jZQ=="),
+        ];
+        assert_eq!(ask(&cfg, "GET", "/api/ws", &ws, b"").0, 403);
+        // DNS rebinding: a name that resolves to 127.0.0.1, page and Host alike.
+        let rebound = [
+            ("Host", "evil.example:8088"),
+            ("Origin", "http://evil.example:8088"),
+            json,
+        ];
+        assert_eq!(post(&rebound).0, 403);
+        assert_eq!(ask(&cfg, "GET", "/", &rebound, b"").0, 403);
+        // Bound to another address (a token is then required), any Host is fine.
+        let lan = ServerSection {
+            bind: "0.0.0.0".parse().unwrap(),
+            ..ServerSection::default()
+        };
+        let host = [("Host", "robot.local:8088")];
+        assert!(
+            foreign(
+                &lan,
+                &Method::Get,
+                "/api/status",
+                &host.map(|(k, v)| header(k, v))
+            )
+            .is_none()
+        );
+        assert!(
+            loopback_host("LOCALHOST") && loopback_host("127.0.0.2:1") && loopback_host("[::1]")
+        );
+        assert!(!loopback_host("127.0.0.1.evil.example") && !loopback_host("10.0.0.1:80"));
     }
 
     #[test]
