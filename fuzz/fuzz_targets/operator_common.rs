@@ -234,10 +234,12 @@ pub fn check(cfg: &ServerSection, raw: &[u8], req: &RawRequest<'_>, answer: Answ
         );
     }
     // A token the request does not contain, as it is or percent-encoded, cannot have been
-    // accepted.
+    // accepted for the API (the UI's static files are served without it).
     let token = cfg.access_token.as_bytes();
-    let denied =
-        !token.is_empty() && !raw.windows(token.len()).any(|w| w == token) && !raw.contains(&b'%');
+    let denied = !token.is_empty()
+        && !raw.windows(token.len()).any(|w| w == token)
+        && !raw.contains(&b'%')
+        && path.starts_with("/api/");
     let Some(r) = reply(answer) else {
         assert!(!denied, "upgrade without the token");
         return;

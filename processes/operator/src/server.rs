@@ -343,11 +343,15 @@ pub fn answer(
         tracing::warn!(remote = ?remote, path, "request refused: {}", refused.1);
         return Answer::Respond(error(refused.0, refused.1));
     }
-    if !authorized(
-        &cfg.access_token,
-        header_value(headers, "Authorization"),
-        query,
-    ) {
+    // The API needs the token; the UI's static files (code, no data) do not, so that a
+    // browser can load the page, which takes the token from its own URL (`?token=`).
+    if path.starts_with("/api/")
+        && !authorized(
+            &cfg.access_token,
+            header_value(headers, "Authorization"),
+            query,
+        )
+    {
         tracing::warn!(remote = ?remote, path, "request without a valid token");
         return Answer::Respond(error(401, "missing or wrong access token"));
     }
@@ -885,6 +889,8 @@ mod tests {
             ("Sec-WebSocket-Key", "dGhlIHNhbXBsZSBub25jZQ=="),
         ];
         assert_eq!(ask(&cfg, "GET", "/api/status", &[], b"").0, 401);
+        // The page and its script load without the token (the page takes it from its URL).
+        assert_ne!(ask(&cfg, "GET", "/index.html", &[], b"").0, 401);
         assert_eq!(ask(&cfg, "GET", "/api/ws", &ws, b"").0, 401);
         let bearer = [("Authorization", "Bearer 0123456789abcdef")];
         assert_eq!(ask(&cfg, "GET", "/api/status", &bearer, b"").0, 200);
