@@ -330,6 +330,10 @@ struct Observed {
     fault_mask: u32,
     /// Times the drives' fault bits went from none to some, with the bits.
     drive_faults: Vec<(f64, u32)>,
+    /// Every change of the fault bits, and the first joint state after a silence of more
+    /// than 0.1 s: (time, bits).
+    mask_log: Vec<(f64, u32)>,
+    last_mask_sample: Option<f64>,
     cycles: Cycles,
 }
 
@@ -428,6 +432,7 @@ pub fn run(s: &Settings) -> anyhow::Result<Report> {
         last_sim_poll: 0.0,
         last_budget: f64::NEG_INFINITY,
         rec_capacity: s.recordings_mb << 20,
+        offload_paused: false,
     };
     let result = inj.campaign(s);
     stop.store(true, Ordering::Relaxed);
@@ -675,7 +680,12 @@ fn observe(
             if o.fault_mask == 0 && m != 0 {
                 o.drive_faults.push((t, m));
             }
+            let silent = o.last_mask_sample.is_none_or(|l| t - l > 0.1);
+            if m != o.fault_mask || silent {
+                o.mask_log.push((t, m));
+            }
             o.fault_mask = m;
+            o.last_mask_sample = Some(t);
         }
         drop(o);
         std::thread::sleep(Duration::from_millis(2));
@@ -1020,6 +1030,8 @@ struct Injector<'a> {
     last_budget: f64,
     /// Bytes the recordings folder may hold.
     rec_capacity: u64,
+    /// No offload (while the disk is being filled).
+    offload_paused: bool,
 }
 
 impl Injector<'_> {
@@ -1066,6 +1078,9 @@ impl Injector<'_> {
     /// Deletes closed recordings but the newest once the folder holds more than a
     /// quarter of its capacity (the filler of `disk_full` is not a recording).
     fn offload(&mut self) {
+        if self.offload_paused {
+            return;
+        }
         let files = mcap_files(&self.rec_dir);
         let used: u64 = files.iter().map(|f| f.1).sum();
         if files.len() > 2 && used > self.rec_capacity / 4 {
@@ -1272,6 +1287,10 @@ impl Injector<'_> {
             note: String::new(),
         };
         let ms = |t: Option<f64>| t.map(|t| (t - t0) * 1e3);
+        // When the injection itself was over (a restarted process, the heartbeat or the
+        // link back): the arm's chain is faulted from the detection until the drives report
+        // no fault after that.
+        let mut undone: Option<f64> = None;
         match kind {
             FaultKind::Kill | FaultKind::Stop => {
                 let p = before
@@ -1294,10 +1313,13 @@ impl Injector<'_> {
                 })?;
                 rec.detect_ms = ms(detected);
                 if detected.is_some() {
-                    let recovered = self.wait_recovered(timeout, |me| {
-                        me.health_of(target)
-                            .is_some_and(|q| q.pid.is_some() && q.pid != Some(pid))
-                    })?;
+                    let back = |me: &mut Self| {
+                        me.health_of(target).is_some_and(|q| {
+                            q.pid.is_some() && q.pid != Some(pid) && q.state == "running"
+                        })
+                    };
+                    undone = self.wait_until(timeout, |me| Ok(back(me)))?;
+                    let recovered = self.wait_recovered(timeout, back)?;
                     rec.recover_ms = ms(recovered);
                 }
                 if kind == FaultKind::Stop {
@@ -1323,6 +1345,7 @@ impl Injector<'_> {
                     let until = t0 + 1.5;
                     self.wait_until(2.0, |me| Ok(me.clock.s() >= until))?;
                     self.sim.call(&format!("resume-heartbeat {node}"))?;
+                    undone = Some(self.clock.s());
                 }
                 if detected.is_some() {
                     let recovered = self.wait_recovered(timeout, |_| true)?;
@@ -1341,6 +1364,7 @@ impl Injector<'_> {
                 let until = t0 + 1.5;
                 self.wait_until(2.0, |me| Ok(me.clock.s() >= until))?;
                 self.can.set(true)?;
+                undone = Some(self.clock.s());
                 if detected.is_some() {
                     let recovered = self.wait_recovered(timeout, |_| true)?;
                     rec.recover_ms = ms(recovered);
@@ -1348,6 +1372,8 @@ impl Injector<'_> {
             }
             FaultKind::DiskFull => {
                 let filler = self.rec_dir.join("soak-filler.bin");
+                // No offload while the disk is to be full (it would free space).
+                self.offload_paused = true;
                 let written = fill(&filler)?;
                 rec.note = format!("{:.0} MB filler", written as f64 / 1e6);
                 let detected = self.wait_until(timeout, |me| {
@@ -1356,8 +1382,10 @@ impl Injector<'_> {
                         .is_some_and(|r| r.health == "faulted" && r.detail.contains("disk full")))
                 })?;
                 rec.detect_ms = ms(detected);
-                std::fs::remove_file(&filler)
-                    .with_context(|| format!("removing {}", filler.display()))?;
+                let removed = std::fs::remove_file(&filler)
+                    .with_context(|| format!("removing {}", filler.display()));
+                self.offload_paused = false;
+                removed?;
                 if detected.is_some() {
                     let recovered = self.wait_recovered(timeout, |_| true)?;
                     rec.recover_ms = ms(recovered);
@@ -1385,7 +1413,16 @@ impl Injector<'_> {
         if in_arm_chain(kind, target)
             && let (Some(d), Some(r)) = (rec.detect_ms, rec.recover_ms)
         {
-            let (from, to) = (t0 + d / 1e3 + 0.5, t0 + r / 1e3);
+            let detected = t0 + d / 1e3;
+            let undone = undone.unwrap_or(detected).max(detected);
+            let clear = {
+                let o = self.observed.lock().expect("observer state");
+                chain_clear(&o.mask_log, undone)
+            };
+            let (from, to) = (
+                detected + 0.5,
+                clear.unwrap_or(t0 + r / 1e3).min(t0 + r / 1e3),
+            );
             rec.arm_excursion = Some(excursion(&self.joints, from, to));
         }
         Ok(rec)
@@ -1651,6 +1688,19 @@ const STABLE_S: f64 = 2.0;
 /// A joint that stays within this (rad or m) did not move.
 const ARM_STILL: f64 = 2e-3;
 
+/// The first time at or after `undone` at which the drives reported no fault (the state at
+/// `undone` carried forward from the log's last entry before it).
+fn chain_clear(mask_log: &[(f64, u32)], undone: f64) -> Option<f64> {
+    let at_undone = mask_log.iter().rev().find(|(t, _)| *t <= undone);
+    if at_undone.is_some_and(|(_, m)| *m == 0) {
+        return Some(undone);
+    }
+    mask_log
+        .iter()
+        .find(|(t, m)| *t >= undone && *m == 0)
+        .map(|(t, _)| *t)
+}
+
 /// Largest range of any drive's position over the samples in `[from, to]`.
 fn excursion(samples: &[(f64, Vec<(u8, f64)>)], from: f64, to: f64) -> f64 {
     let mut range: BTreeMap<u8, (f64, f64)> = BTreeMap::new();
@@ -1825,6 +1875,18 @@ mod tests {
         assert!(in_arm_chain(FaultKind::Kill, "arm_driver"));
         assert!(!in_arm_chain(FaultKind::Kill, "joint_sim"));
         assert!(in_arm_chain(FaultKind::DriveFault, "node 2"));
+    }
+
+    #[test]
+    fn the_chain_clears_when_the_drives_report_no_fault_after_the_injection_is_over() {
+        // Faulted at 1, injection over at 2, reset clears it at 3.5, a new fault at 9.
+        let log = [(0.0, 0), (1.0, 0x4), (3.5, 0), (9.0, 0x7f)];
+        assert_eq!(chain_clear(&log, 2.0), Some(3.5));
+        // Already clear when the injection ended (a fault that did not latch).
+        let log = [(0.0, 0), (1.0, 0x4), (1.5, 0)];
+        assert_eq!(chain_clear(&log, 2.0), Some(2.0));
+        // Never cleared.
+        assert_eq!(chain_clear(&[(1.0, 0x4)], 2.0), None);
     }
 
     #[test]
