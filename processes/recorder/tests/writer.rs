@@ -109,18 +109,22 @@ fn count_messages(buf: &[u8]) -> usize {
     n
 }
 
-#[test]
-fn repair_keeps_every_complete_chunk_of_a_truncated_file() {
-    let dir = Scratch::new("trunc");
-    // Small chunks: one message per chunk roughly.
+/// A finished recording of 6 synthetic frames in small chunks (one message per chunk,
+/// roughly) in `dir`.
+fn small_chunk_file(dir: &Scratch) -> std::path::PathBuf {
     let cfg = RecorderConfig {
         chunk_size_bytes: 64 * 1024,
         ..config()
     };
     let mut rec = Recording::create(&dir.0, "test", "unit", cfg, channels()).unwrap();
     write_synthetic(&mut rec, 6);
-    let file = rec.finish().unwrap().remove(0);
-    let full = std::fs::read(&file).unwrap();
+    rec.finish().unwrap().remove(0)
+}
+
+#[test]
+fn repair_keeps_every_complete_chunk_of_a_truncated_file() {
+    let dir = Scratch::new("trunc");
+    let full = std::fs::read(small_chunk_file(&dir)).unwrap();
     let total = count_messages(&full);
     // Cut the file in the middle of its data: a power loss mid-write.
     let cut = full.len() / 2;
@@ -149,14 +153,7 @@ fn repair_keeps_every_complete_chunk_of_a_truncated_file() {
 #[test]
 fn repair_skips_a_damaged_chunk_and_keeps_the_chunks_after_it() {
     let dir = Scratch::new("damaged");
-    let cfg = RecorderConfig {
-        chunk_size_bytes: 64 * 1024,
-        ..config()
-    };
-    let mut rec = Recording::create(&dir.0, "test", "unit", cfg, channels()).unwrap();
-    write_synthetic(&mut rec, 6);
-    let file = rec.finish().unwrap().remove(0);
-    let mut bytes = std::fs::read(&file).unwrap();
+    let mut bytes = std::fs::read(small_chunk_file(&dir)).unwrap();
     // Messages per chunk (by the chunk's offset).
     let mut per_chunk: std::collections::BTreeMap<usize, usize> = Default::default();
     recorder::scan::scan(&bytes, |at, r| {
