@@ -11,7 +11,7 @@
 //! quarter full, as an offload would; their bytes still count in the recording rate).
 //!
 //! Three activities run side by side:
-//! - **Observer** (own thread): subscribes to `depth`, `labels`, `joint_states` and
+//! - **Observer** (own thread, `SCHED_FIFO` 1 when permitted): subscribes to `depth`, `labels`, `joint_states` and
 //!   `probe` and counts every sequence gap within a publisher's stream with its time. A
 //!   gap counts against a fault when the stream is downstream of what the fault broke
 //!   and it falls between the injection and 3 s after the recovery; any other gap is a
@@ -636,6 +636,12 @@ fn observe(
     stop: &AtomicBool,
     clock: &Clock,
 ) -> anyhow::Result<()> {
+    // The instrument must not be what loses frames: when permitted, the observer polls with
+    // the lowest real-time priority (above every normally scheduled process, below the arm
+    // driver and the simulated drives).
+    if let Err(e) = canbus::set_realtime_priority(1) {
+        tracing::warn!("soak observer: no real-time priority ({e}); its own lag may count as loss");
+    }
     let cfg = transport::LoadedConfig::load(cfg_path)?;
     let node = transport::create_node(
         &cfg.config.pipeline,
