@@ -503,16 +503,7 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
         &format!("scenario-{}", std::process::id()),
     )?;
     let map = MapClient::new(&node, &pipeline_cfg.config)?;
-    let topic = pipeline_cfg
-        .config
-        .topic("joint_states")
-        .context("the pipeline has no joint_states topic")?;
-    let service = pipeline_cfg
-        .config
-        .service_name("joint_states")
-        .unwrap_or_default();
-    let joint_states =
-        transport::open_subscriber::<JointState>(&node, "joint_states", &service, topic)?;
+    let joint_states = crate::soak::subscriber::<JointState>(&node, &pipeline_cfg, "joint_states")?;
     let base_from_world = scene.world_from_base.inverse();
 
     let wait_phase =

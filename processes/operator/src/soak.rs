@@ -606,8 +606,9 @@ impl Drop for SimControl {
     }
 }
 
-/// Opens a subscriber of topic `key` of the instance.
-fn subscriber<T: Message>(
+/// Opens a subscriber of topic `key` of a pipeline instance (for the harnesses, which are
+/// not pipeline processes).
+pub(crate) fn subscriber<T: Message>(
     node: &iceoryx2::node::Node<transport::IoxService>,
     cfg: &transport::LoadedConfig,
     key: &str,
