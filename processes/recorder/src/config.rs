@@ -50,9 +50,15 @@ pub struct RecorderConfig {
     pub exclude: Vec<String>,
     /// Record the heartbeats (`health/<process>`) of every process too.
     pub health: bool,
-    /// Also write Foxglove well-known schemas (images, transforms, calibration) next to the
-    /// raw channels, so that the file opens in Foxglove with images and a 3D view.
+    /// Also write Foxglove well-known schemas next to the raw channels (images, transforms,
+    /// calibration, the map cloud, segment boxes, grasp glyphs and the chosen grasp; see
+    /// [`crate::foxglove_out`]), so that the file opens in Foxglove with images and a 3D view.
     pub foxglove: bool,
+    /// Map point clouds (`/<map topic>/points`, `foxglove.PointCloud` of every surface voxel
+    /// of the accumulated map) at most this many per second, plus a last one when the
+    /// recording ends; 0: none (the recorder then keeps no map). A full map costs 20 bytes per
+    /// surface voxel per cloud.
+    pub map_cloud_hz: f64,
     /// Robot model config (`config/robots/<robot>.toml`) for the link transforms derived from
     /// joint states; relative paths are relative to the working folder; `None`: no link poses.
     pub robot: Option<std::path::PathBuf>,
@@ -75,6 +81,7 @@ impl Default for RecorderConfig {
             exclude: Vec::new(),
             health: true,
             foxglove: true,
+            map_cloud_hz: 1.0,
             robot: None,
             resume_retry_ms: 2000,
         }

@@ -196,7 +196,7 @@ trait RecordedTopic {
         &self,
         index: usize,
         rec: &mut Recording,
-        foxglove: Option<&recorder::foxglove_out::Deriver>,
+        foxglove: Option<&mut recorder::foxglove_out::Deriver>,
     ) -> Result<u64, TransportError>;
     fn dropped(&self) -> u64;
 }
@@ -212,14 +212,16 @@ impl<T: Message> RecordedTopic for Typed<T> {
         &self,
         index: usize,
         rec: &mut Recording,
-        foxglove: Option<&recorder::foxglove_out::Deriver>,
+        foxglove: Option<&mut recorder::foxglove_out::Deriver>,
     ) -> Result<u64, TransportError> {
         let mut n = 0;
+        let mut foxglove = foxglove;
         while let Some(sample) = self.0.receive()? {
             let log_time = shared_types::now_ns();
             let msg: &T = sample.payload();
             let fox = foxglove
-                .map(|d| d.derive(msg as &dyn Any))
+                .as_deref_mut()
+                .map(|d| d.derive(index, log_time, msg as &dyn Any))
                 .unwrap_or_default();
             let h = msg.header();
             // A write error stops the recording (reported in the health); keep draining so
@@ -317,7 +319,12 @@ fn record(config: RecorderConfig, out: Option<PathBuf>) -> anyhow::Result<ExitCo
         .unwrap_or_else(|| pipeline.pipeline.name.clone());
     let (channels, subs): (Vec<_>, Vec<_>) = topics.into_iter().unzip();
     let tick = Duration::from_millis(config.chunk_max_age_ms.clamp(10, 1000) / 2);
-    let deriver = if config.foxglove {
+    anyhow::ensure!(
+        config.map_cloud_hz >= 0.0,
+        "map_cloud_hz must be 0 (off) or positive, got {}",
+        config.map_cloud_hz
+    );
+    let mut deriver = if config.foxglove {
         let robot = match &config.robot {
             Some(path) => Some(
                 robot_model::load_robot_config(path, &[])
@@ -328,10 +335,10 @@ fn record(config: RecorderConfig, out: Option<PathBuf>) -> anyhow::Result<ExitCo
             ),
             None => None,
         };
-        Some(recorder::foxglove_out::Deriver::new(
-            robot,
-            nalgebra::Isometry3::identity(),
-        ))
+        Some(
+            recorder::foxglove_out::Deriver::new(robot, nalgebra::Isometry3::identity())
+                .with_map_cloud_hz(config.map_cloud_hz),
+        )
     } else {
         None
     };
@@ -341,9 +348,10 @@ fn record(config: RecorderConfig, out: Option<PathBuf>) -> anyhow::Result<ExitCo
     let inputs: Vec<&dyn Input> = subs.iter().map(|s| s.input()).collect();
     let mut seen_drops = vec![0u64; subs.len()];
     let mut received = 0u64;
+    let mut files_opened = rec.files().len();
     let result = rt.run(&inputs, Some(tick), |rt, _wake| {
         for (i, s) in subs.iter().enumerate() {
-            received += s.drain(i, &mut rec, deriver.as_ref())?;
+            received += s.drain(i, &mut rec, deriver.as_mut())?;
             let d = s.dropped();
             if d > seen_drops[i] {
                 rec.add_dropped(i, d - seen_drops[i]);
@@ -351,6 +359,19 @@ fn record(config: RecorderConfig, out: Option<PathBuf>) -> anyhow::Result<ExitCo
             }
         }
         let _ = rec.tick();
+        if let Some(d) = deriver.as_mut() {
+            // A map cloud the throttle held back; or, in a file just opened (rotation, resumed
+            // after a full disk), the current map, segments and grasps, so that every file
+            // shows them from its start.
+            let now = shared_types::now_ns();
+            let fox = if rec.files().len() != files_opened {
+                files_opened = rec.files().len();
+                d.current_state(now)
+            } else {
+                d.tick(now)
+            };
+            let _ = rec.write_derived(now, &fox);
+        }
         match rec.stopped() {
             Some(why) => rt.set_state(HealthState::Faulted, why),
             None => {
@@ -366,6 +387,11 @@ fn record(config: RecorderConfig, out: Option<PathBuf>) -> anyhow::Result<ExitCo
         }
         Ok::<_, anyhow::Error>(Flow::Continue)
     });
+    if let Some(d) = deriver.as_mut() {
+        // The map as it ends, when the throttle held back its last change.
+        let now = shared_types::now_ns();
+        let _ = rec.write_derived(now, &d.finish(now));
+    }
     let files = rec.finish().context("finishing the recording")?;
     for f in &files {
         tracing::info!(file = %f.display(), "recording closed");

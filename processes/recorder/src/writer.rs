@@ -96,6 +96,52 @@ fn is_enospc(e: &std::io::Error) -> bool {
         || e.kind() == std::io::ErrorKind::QuotaExceeded
 }
 
+/// Writes one Foxglove message on its derived channel (declared on first use in each file):
+/// topic `<raw topic>/<suffix>` of the raw channel it names, or else of `default_channel`.
+fn write_fox(
+    f: &mut OpenFile,
+    channels: &[RawChannel],
+    default_channel: Option<usize>,
+    header: mcap::records::MessageHeader,
+    fox: &FoxMessage,
+) -> Result<(), WriteError> {
+    let Some(index) = fox
+        .channel
+        .or(default_channel)
+        .filter(|&i| i < channels.len())
+    else {
+        tracing::debug!("{} message without a raw channel skipped", fox.schema.name);
+        return Ok(());
+    };
+    let key = (index, fox.suffix);
+    let id = match f.fox_ids.get(&key) {
+        Some(id) => *id,
+        None => {
+            let schema = f
+                .writer
+                .add_schema(&fox.schema.name, &fox.schema.encoding, &fox.schema.data)
+                .map_err(|e| WriteError::mcap(&f.path, e))?;
+            let topic = format!("{}/{}", channels[index].topic, fox.suffix);
+            let meta =
+                BTreeMap::from([("derived_from".to_string(), channels[index].topic.clone())]);
+            let id = f
+                .writer
+                .add_channel(schema, &topic, &fox.schema.encoding, &meta)
+                .map_err(|e| WriteError::mcap(&f.path, e))?;
+            f.fox_ids.insert(key, id);
+            id
+        }
+    };
+    let header = mcap::records::MessageHeader {
+        channel_id: id,
+        publish_time: fox.publish_time_ns.unwrap_or(header.publish_time),
+        ..header
+    };
+    f.writer
+        .write_to_known_channel(&header, &fox.data)
+        .map_err(|e| WriteError::mcap(&f.path, e))
+}
+
 struct OpenFile {
     path: PathBuf,
     writer: mcap::Writer<BufWriter<File>>,
@@ -359,38 +405,47 @@ impl Recording {
             .write_to_known_channel(&header, wire)
             .map_err(|e| WriteError::mcap(&f.path, e))?;
         for fox in foxglove {
-            let key = (index, fox.suffix);
-            let id = match f.fox_ids.get(&key) {
-                Some(id) => *id,
-                None => {
-                    let schema = f
-                        .writer
-                        .add_schema(&fox.schema.name, &fox.schema.encoding, &fox.schema.data)
-                        .map_err(|e| WriteError::mcap(&f.path, e))?;
-                    let topic = format!("{}/{}", self.channels[index].topic, fox.suffix);
-                    let meta = BTreeMap::from([(
-                        "derived_from".to_string(),
-                        self.channels[index].topic.clone(),
-                    )]);
-                    let id = f
-                        .writer
-                        .add_channel(schema, &topic, &fox.schema.encoding, &meta)
-                        .map_err(|e| WriteError::mcap(&f.path, e))?;
-                    f.fox_ids.insert(key, id);
-                    id
-                }
-            };
-            let header = mcap::records::MessageHeader {
-                channel_id: id,
-                ..header
-            };
-            f.writer
-                .write_to_known_channel(&header, &fox.data)
-                .map_err(|e| WriteError::mcap(&f.path, e))?;
+            write_fox(f, &self.channels, Some(index), header, fox)?;
         }
         f.messages += 1;
         f.chunk_started.get_or_insert_with(Instant::now);
         Ok(())
+    }
+
+    /// Records Foxglove messages that no received message carries at this moment (the map
+    /// cloud emitted on a tick, the state repeated at the start of a new file, the last
+    /// cloud at the end). Each must name its raw channel ([`FoxMessage::channel`]); those
+    /// that do not are skipped. Their log time is `log_time_ns`, their publish time their
+    /// own or else `log_time_ns`. A write error stops the recording like [`Recording::write`].
+    pub fn write_derived(
+        &mut self,
+        log_time_ns: u64,
+        foxglove: &[FoxMessage],
+    ) -> Result<(), WriteError> {
+        if self.stopped.is_some() || foxglove.is_empty() {
+            return Ok(());
+        }
+        let f = self.file.as_mut().expect("a file is open while recording");
+        let header = mcap::records::MessageHeader {
+            channel_id: 0,
+            sequence: 0,
+            log_time: log_time_ns,
+            publish_time: log_time_ns,
+        };
+        let mut result = Ok(());
+        for fox in foxglove {
+            result = write_fox(f, &self.channels, None, header, fox);
+            if result.is_err() {
+                break;
+            }
+        }
+        match &result {
+            Ok(()) => {
+                f.chunk_started.get_or_insert_with(Instant::now);
+            }
+            Err(e) => self.stop(e),
+        }
+        result
     }
 
     /// Records that `n` more messages of channel `index` were lost before reaching us.

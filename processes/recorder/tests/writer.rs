@@ -343,7 +343,7 @@ fn joint_states_become_link_transforms_with_the_robot_model() {
     let home = rc.home_configuration(&robot).unwrap();
     let names: Vec<String> = robot.joint_names().iter().map(|s| s.to_string()).collect();
     let expected_links = robot.links().len();
-    let deriver =
+    let mut deriver =
         recorder::foxglove_out::Deriver::new(Some(robot), nalgebra::Isometry3::identity());
     let dir = Scratch::new("tf");
     let chans = vec![channel::<shared_types::JointState>("joint_states")];
@@ -357,7 +357,7 @@ fn joint_states_become_link_transforms_with_the_robot_model() {
             js.names[i] = shared_types::Name::new(n).unwrap();
             js.position[i] = home[i] + 0.01 * seq as f64;
         }
-        let fox = deriver.derive(&js);
+        let fox = deriver.derive(0, js.header.stamp_ns, &js);
         assert_eq!(fox.len(), 1);
         // world -> root, then root -> every other link.
         let decoded: foxglove::messages::FrameTransforms =
@@ -377,4 +377,229 @@ fn joint_states_become_link_transforms_with_the_robot_model() {
         "/joint_states/tf=3",
         "--require-foxglove",
     ]);
+}
+
+/// A tilted plane (z = 0.1 m + 0.05 x) through the blocks `x in xs, y in 0..3, z in 1..5`
+/// (4 cm blocks of 5 mm voxels): TSDF = the signed distance along z, weight 1 where observed,
+/// labels 1 and 2 on two patches, 0 elsewhere.
+fn plane_blocks(xs: std::ops::Range<i32>, weight: f32) -> Vec<shared_types::VoxelBlock> {
+    let vs = 0.005f32;
+    let mut out = Vec::new();
+    for bx in xs {
+        for by in 0..3 {
+            for bz in 1..5 {
+                let mut b: shared_types::VoxelBlock = bytemuck::Zeroable::zeroed();
+                b.block_index = [bx, by, bz];
+                for (i, v) in b.voxels.iter_mut().enumerate() {
+                    let c = |k: i32, l: usize| (k as f32 * 8.0 + l as f32 + 0.5) * vs;
+                    let (x, y, z) = (c(bx, i % 8), c(by, i / 8 % 8), c(bz, i / 64));
+                    let d = 0.1 + 0.05 * x - z;
+                    if d.abs() < 0.02 {
+                        v.tsdf_m = -d;
+                        v.weight = weight;
+                        v.label = if x < 0.06 && y < 0.06 {
+                            1
+                        } else if x > 0.1 {
+                            2
+                        } else {
+                            0
+                        };
+                    }
+                }
+                out.push(b);
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn map_segments_grasps_and_the_chosen_grasp_decode_with_foxglove_classes() {
+    use shared_types::{
+        GraspCandidates, ProcedurePhase, ProcedureState, SegmentInfo, SegmentTable, VoxelBlockBatch,
+    };
+    let dir = Scratch::new("scene");
+    let chans = vec![
+        channel::<VoxelBlockBatch>("map_blocks"),
+        channel::<SegmentTable>("segments"),
+        channel::<GraspCandidates>("grasp_candidates"),
+        channel::<ProcedureState>("procedure_state"),
+    ];
+    let mut rec = Recording::create(&dir.0, "test", "unit", config(), chans).unwrap();
+    let mut deriver = recorder::foxglove_out::Deriver::new(None, nalgebra::Isometry3::identity())
+        .with_map_cloud_hz(1.0);
+    let t0 = 1_765_000_000_000_000_000u64;
+    let ms = 1_000_000u64;
+    let mut seq = [0u64; 4];
+    // Writes like the recorder's drain: derive, then the raw bytes with the derived messages;
+    // the MCAP sequence is the header's.
+    fn write(
+        rec: &mut Recording,
+        d: &mut recorder::foxglove_out::Deriver,
+        i: usize,
+        t: u64,
+        msg: &(impl shared_types::Message + 'static),
+    ) {
+        let fox = d.derive(i, t, msg);
+        let h = *msg.header();
+        rec.write(i, t, h.stamp_ns, h.sequence, msg.wire_bytes(), &fox)
+            .unwrap();
+    }
+    // The map as the independent reader must find it at the end, by block index.
+    let mut map: std::collections::BTreeMap<[i32; 3], usize> = Default::default();
+    // Six frames 300 ms apart: every frame brings a new column of blocks and re-sends the
+    // previous one with more weight; frame 2 comes in two batches. At 1 Hz: clouds after
+    // frames 0 and 4 (1.2 s), and the last one when the recording ends.
+    for frame in 0..6u64 {
+        let t = t0 + frame * 300 * ms;
+        let x = frame as i32;
+        let mut blocks = plane_blocks(x..x + 1, 1.0);
+        if frame > 0 {
+            blocks.extend(plane_blocks(x - 1..x, 2.0));
+        }
+        let parts: Vec<_> = if frame == 2 {
+            let (a, b) = blocks.split_at(5);
+            vec![a.to_vec(), b.to_vec()]
+        } else {
+            vec![blocks]
+        };
+        for (k, part) in parts.iter().enumerate() {
+            let mut b: Box<VoxelBlockBatch> = bytemuck::zeroed_box();
+            b.header.stamp_ns = t;
+            b.header.sequence = seq[0];
+            b.header.frame_id = shared_types::FrameId::new("world").unwrap();
+            b.voxel_size_m = 0.005;
+            b.truncation_m = 0.02;
+            b.batch_index = k as u32;
+            b.batch_count = parts.len() as u32;
+            b.block_count = part.len() as u32;
+            b.blocks[..part.len()].copy_from_slice(part);
+            for blk in part {
+                let n = blk
+                    .voxels
+                    .iter()
+                    .filter(|v| v.weight > 0.0 && v.tsdf_m.abs() <= 0.0025)
+                    .count();
+                map.insert(blk.block_index, n);
+            }
+            write(&mut rec, &mut deriver, 0, t + k as u64, &*b);
+            seq[0] += 1;
+        }
+        assert!(
+            rec.write_derived(t + 5 * ms, &deriver.tick(t + 5 * ms))
+                .is_ok()
+        );
+    }
+    let surface: usize = map.values().sum();
+    assert!(surface > 1000, "{surface}");
+    // Two segment tables: 3 then 4 segments.
+    for (k, n) in [(0u64, 3u32), (1, 4)] {
+        let mut s: Box<SegmentTable> = bytemuck::zeroed_box();
+        let t = t0 + (400 + 600 * k) * ms;
+        s.header.stamp_ns = t;
+        s.header.sequence = seq[1];
+        s.header.frame_id = shared_types::FrameId::new("world").unwrap();
+        s.segment_count = n;
+        s.total_segments = n;
+        for i in 0..n as usize {
+            let o = 0.04 * i as f32;
+            s.segments[i] = SegmentInfo {
+                id: i as u32 + 1,
+                voxel_count: 50 * (i as u32 + 1),
+                bbox_min_m: [o, 0.0, 0.1],
+                bbox_max_m: [o + 0.03, 0.05, 0.12],
+                centroid_m: [o + 0.015, 0.025, 0.11],
+                mean_confidence: 2.0,
+            };
+        }
+        write(&mut rec, &mut deriver, 1, t, &*s);
+        seq[1] += 1;
+    }
+    // Five ranked candidates for segment 2.
+    let mut c: Box<GraspCandidates> = bytemuck::zeroed_box();
+    let tc = t0 + 1900 * ms;
+    c.header.stamp_ns = tc;
+    c.header.frame_id = shared_types::FrameId::new("base_link").unwrap();
+    c.segment_id = 2;
+    c.candidate_count = 5;
+    for i in 0..5usize {
+        let g = &mut c.candidates[i];
+        g.base_from_grasp.translation_m = [0.4 + 0.01 * i as f64, 0.0, 0.12];
+        g.base_from_grasp.rotation_xyzw = [0.0, 0.0, 0.0, 1.0];
+        g.approach = [0.0, 0.0, -1.0];
+        g.closing = [0.0, 1.0, 0.0];
+        g.width_m = 0.03;
+        g.rank = i as u32;
+    }
+    write(&mut rec, &mut deriver, 2, tc, &*c);
+    // The procedure: candidates ready, executing rank 0 (three times, as at 1 Hz), done,
+    // then a new execution falling back to rank 1: two chosen grasps.
+    let phases = [
+        (ProcedurePhase::CandidatesReady, 0),
+        (ProcedurePhase::Executing, 0),
+        (ProcedurePhase::Executing, 0),
+        (ProcedurePhase::Executing, 0),
+        (ProcedurePhase::Done, 0),
+        (ProcedurePhase::Executing, 1),
+    ];
+    for (k, (phase, rank)) in phases.into_iter().enumerate() {
+        let t = t0 + (2000 + 200 * k as u64) * ms;
+        let p = ProcedureState {
+            header: shared_types::Header {
+                stamp_ns: t,
+                sequence: seq[3],
+                frame_id: shared_types::FrameId::new("world").unwrap(),
+            },
+            phase: phase as u32,
+            selected_segment: 2,
+            executing_rank: rank,
+            ..Default::default()
+        };
+        write(&mut rec, &mut deriver, 3, t, &p);
+        seq[3] += 1;
+    }
+    let end = t0 + 4000 * ms;
+    rec.write_derived(end, &deriver.finish(end)).unwrap();
+    let file = rec.finish().unwrap().remove(0);
+    let out = python_check(&[
+        file.to_str().unwrap(),
+        "--expect",
+        "/map_blocks=7",
+        "--expect",
+        "/map_blocks/points=3",
+        "--expect",
+        "/segments/scene=2",
+        "--expect",
+        "/grasp_candidates/scene=1",
+        "--expect",
+        "/grasp_candidates/chosen=2",
+        "--expect",
+        "/procedure_state=6",
+        "--require-foxglove",
+        "--check-map",
+    ]);
+    let last: serde_json::Value = serde_json::from_str(out.trim().lines().last().unwrap()).unwrap();
+    assert_eq!(last["map_points"]["/map_blocks"], surface, "{out}");
+    let clouds = last["clouds"]["/map_blocks/points"].as_array().unwrap();
+    assert_eq!(clouds.last().unwrap(), surface, "{out}");
+    assert!(
+        clouds[0].as_u64().unwrap() < clouds[1].as_u64().unwrap(),
+        "the map grows: {out}"
+    );
+    let entities = &last["scene_entities"];
+    assert_eq!(
+        entities["/segments/scene"],
+        serde_json::json!([3, 4]),
+        "{out}"
+    );
+    assert_eq!(
+        entities["/grasp_candidates/scene"],
+        serde_json::json!([5]),
+        "{out}"
+    );
+    assert_eq!(
+        entities["/grasp_candidates/chosen"],
+        serde_json::json!([1, 1]),
+        "{out}"
+    );
 }
