@@ -122,12 +122,44 @@ impl AoiSection {
     }
 }
 
+/// `[exploration] order`: how the view poses are drawn and in which order they are visited.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExplorationOrder {
+    /// Directions on a Fibonacci spiral over the cap, visited best expected information gain
+    /// first ([`crate::nbv::next_best_view`]).
+    #[default]
+    Nbv,
+    /// The paper's method: directions drawn uniformly at random on the cap (seeded by
+    /// `seed`), visited in the order drawn.
+    Random,
+}
+
+impl ExplorationOrder {
+    /// The config spelling.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Nbv => "nbv",
+            Self::Random => "random",
+        }
+    }
+}
+
 /// `[exploration]`: see [`crate::views`] and [`crate::nbv`].
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExplorationSection {
     /// View poses sampled on the spherical cap (the feasible ones are used).
     pub views: usize,
+    /// `"nbv"`: spiral directions, best expected gain first; `"random"`: directions drawn
+    /// uniformly on the cap, visited as drawn (the paper's method).
+    pub order: ExplorationOrder,
+    /// Seed of the random directions of `order = "random"` (the same seed draws the same
+    /// directions for every area).
+    pub seed: u64,
+    /// Exploration does not stop on the gain rule (`min_gain_fraction`) before this many
+    /// views were reached; it still ends when every view was tried.
+    pub min_views: usize,
     /// Camera distance from the area's centre, m.
     pub distance_m: f64,
     /// Half opening angle of the cap around `cap_axis`, degrees.
@@ -148,8 +180,8 @@ pub struct ExplorationSection {
     pub fov_deg: [f64; 2],
     /// Depth beyond which measurements and gain rays are ignored, m.
     pub max_range_m: f64,
-    /// Exploration ends when the best remaining view would observe fewer unknown voxels than
-    /// this share of the area's voxels.
+    /// Exploration ends (after `min_views` views) when the best remaining view would observe
+    /// fewer unknown voxels than this share of the area's voxels; with either order.
     pub min_gain_fraction: f64,
     /// Every n-th depth pixel in each direction updates the exploration grid.
     pub depth_stride: usize,
@@ -161,6 +193,9 @@ impl Default for ExplorationSection {
     fn default() -> Self {
         Self {
             views: 10,
+            order: ExplorationOrder::Nbv,
+            seed: 1,
+            min_views: 3,
             distance_m: 0.45,
             cap_half_angle_deg: 55.0,
             cap_axis: [0.0, 0.0, 1.0],
@@ -345,6 +380,15 @@ impl OperatorConfig {
                 format!("expected 1..=64, found {}", e.views),
             );
         }
+        if e.min_views > e.views {
+            return bad(
+                "exploration.min_views",
+                format!(
+                    "expected at most exploration.views = {}, found {}",
+                    e.views, e.min_views
+                ),
+            );
+        }
         if !(e.distance_m.is_finite() && e.distance_m > 0.0) {
             return bad(
                 "exploration.distance_m",
@@ -451,6 +495,35 @@ mod tests {
     }
 
     #[test]
+    fn exploration_order_seed_and_min_views() {
+        let c = parse("").unwrap();
+        assert_eq!(c.exploration.order, ExplorationOrder::Nbv);
+        assert_eq!(c.exploration.min_views, 3);
+        let c = parse("[exploration]\norder = \"random\"\nseed = 7\nmin_views = 0\n").unwrap();
+        assert_eq!(c.exploration.order, ExplorationOrder::Random);
+        assert_eq!(c.exploration.seed, 7);
+        assert_eq!(c.exploration.min_views, 0);
+        assert_eq!(c.exploration.order.as_str(), "random");
+        // A misspelt order names the file, the key, the line and what is expected.
+        let e = parse("[exploration]\nviews = 8\norder = \"best\"\n")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("operator.toml"), "{e}");
+        assert!(e.contains("exploration.order"), "{e}");
+        assert!(e.contains("line 3"), "{e}");
+        assert!(e.contains("nbv") && e.contains("random"), "{e}");
+        let e = parse("[exploration]\nmin_views = 11\n")
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("exploration.min_views") && e.contains("at most exploration.views = 10"),
+            "{e}"
+        );
+        let e = parse("[exploration]\nseed = -1\n").unwrap_err().to_string();
+        assert!(e.contains("exploration.seed"), "{e}");
+    }
+
+    #[test]
     fn non_loopback_needs_a_token() {
         let e = parse("[server]\nbind = \"0.0.0.0\"\n")
             .unwrap_err()
@@ -492,6 +565,10 @@ mod tests {
             (
                 "[exploration]\nfov_deg = [0.0, 50.0]\n",
                 "exploration.fov_deg",
+            ),
+            (
+                "[exploration]\nviews = 4\nmin_views = 5\n",
+                "exploration.min_views",
             ),
             ("[server]\nstate_hz = 0.0\n", "server.state_hz"),
             (

@@ -1,12 +1,14 @@
 //! Moving the arm for the procedure: the [`MotionExecutor`] trait (the planner-backed
 //! implementation is wired in `main.rs`), the [`MotionTracker`] that decides when a published
 //! trajectory has been carried out, and the [`Exploration`] sequencer that drives the camera
-//! through the view poses in next-best-view order.
+//! through the view poses in next-best-view order or in the order they were drawn
+//! ([`ExplorationOrder`]).
 
 use std::time::{Duration, Instant};
 
 use shared_types::GraspCandidate;
 
+use crate::config::ExplorationOrder;
 use crate::nbv::{AreaGrid, RayFan, next_best_view};
 use crate::procedure::Event;
 use crate::views::ViewPose;
@@ -124,13 +126,18 @@ enum Stage {
     Over,
 }
 
-/// Drives the camera through the view poses, best information gain first.
+/// Drives the camera through the view poses: best information gain first
+/// ([`ExplorationOrder::Nbv`]) or in the given order ([`ExplorationOrder::Random`]: the views
+/// as drawn). Either way it ends when every view was chosen or, once `min_views` views were
+/// reached, when the best remaining view's gain is below the threshold.
 #[derive(Debug)]
 pub struct Exploration {
     views: Vec<ViewPose>,
     visited: Vec<bool>,
     stage: Stage,
     fan: RayFan,
+    order: ExplorationOrder,
+    min_views: u32,
     min_gain: usize,
     settle: Duration,
     reached: u32,
@@ -138,8 +145,10 @@ pub struct Exploration {
 }
 
 impl Exploration {
-    /// An exploration of `views` over `grid`'s area; ends when every view was visited or the
-    /// best remaining view would observe fewer than `min_gain_fraction` of the area's cells.
+    /// An exploration of `views` over `grid`'s area in next-best-view order, with no minimum
+    /// number of views (see [`Exploration::with_order`], [`Exploration::with_min_views`]);
+    /// ends when every view was visited or the best remaining view would observe fewer than
+    /// `min_gain_fraction` of the area's cells.
     pub fn new(
         views: Vec<ViewPose>,
         grid: &AreaGrid,
@@ -153,11 +162,35 @@ impl Exploration {
             visited: vec![false; n],
             stage: Stage::Choose,
             fan,
+            order: ExplorationOrder::Nbv,
+            min_views: 0,
             min_gain: ((grid.inside_count() as f64 * min_gain_fraction).ceil() as usize).max(1),
             settle,
             reached: 0,
             last_failure: None,
         }
+    }
+
+    /// Visits the views in `order`: by gain, or as given (`views` in the order drawn).
+    pub fn with_order(mut self, order: ExplorationOrder) -> Self {
+        self.order = order;
+        self
+    }
+
+    /// The gain rule ends nothing before `n` views were reached.
+    pub fn with_min_views(mut self, n: usize) -> Self {
+        self.min_views = u32::try_from(n).unwrap_or(u32::MAX);
+        self
+    }
+
+    /// The order of the visits.
+    pub fn order(&self) -> ExplorationOrder {
+        self.order
+    }
+
+    /// Views reached so far.
+    pub fn reached(&self) -> u32 {
+        self.reached
     }
 
     /// The views.
@@ -220,9 +253,21 @@ impl Exploration {
                     }
                 },
                 Stage::Choose => {
+                    // The gain rule looks at the best remaining view in either order: a random
+                    // order stops too when no view left would see enough.
                     let best = next_best_view(grid, &self.views, &self.visited, &self.fan);
-                    match best {
-                        Some((i, gain)) if gain >= self.min_gain => {
+                    let keep_going = self.reached < self.min_views;
+                    let next = best
+                        .filter(|&(_, gain)| keep_going || gain >= self.min_gain)
+                        .map(|(i, gain)| match self.order {
+                            ExplorationOrder::Nbv => (i, gain),
+                            ExplorationOrder::Random => {
+                                let first = self.visited.iter().position(|v| !v).unwrap_or(i);
+                                (first, gain)
+                            }
+                        });
+                    match next {
+                        Some((i, _)) => {
                             self.visited[i] = true;
                             if let Err(e) =
                                 executor.start(MotionGoal::Joints(self.views[i].q.clone()))
@@ -234,7 +279,7 @@ impl Exploration {
                             self.stage = Stage::Moving(i);
                             return events;
                         }
-                        _ => {
+                        None => {
                             self.stage = Stage::Over;
                             if self.reached == 0 {
                                 let why = self
@@ -401,6 +446,152 @@ mod tests {
             .collect();
         qs.sort_by(f64::total_cmp);
         assert_eq!(qs, vec![0.0, 1.0, 2.0]);
+    }
+
+    fn joint_goals(exec: &FakeExecutor) -> Vec<f64> {
+        exec.started
+            .iter()
+            .map(|g| match g {
+                MotionGoal::Joints(q) => q[0],
+                _ => panic!(),
+            })
+            .collect()
+    }
+
+    fn run_to_end(
+        ex: &mut Exploration,
+        grid: &mut AreaGrid,
+        exec: &mut FakeExecutor,
+    ) -> Vec<Event> {
+        let mut events = Vec::new();
+        for _ in 0..50 {
+            events.extend(ex.step(Instant::now(), grid, exec, None));
+            if ex.is_over() {
+                break;
+            }
+        }
+        assert!(ex.is_over());
+        events
+    }
+
+    /// Views 0 and 1 look at the area; view 2 looks away from it (no gain ever).
+    fn views_one_looking_away() -> Vec<ViewPose> {
+        let mut v = views();
+        v[2].world_from_camera = look_at(
+            Point3::new(0.5, 0.0, 0.5),
+            Point3::new(0.5, 0.0, 1.5),
+            Vector3::z(),
+            0.0,
+        );
+        // Listed first: the random order (as drawn) takes it first, NBV last.
+        v.rotate_right(1);
+        v
+    }
+
+    #[test]
+    fn random_order_visits_the_views_as_drawn() {
+        let mut grid = AreaGrid::new(&AOI, 0.02);
+        let views = views_one_looking_away();
+        let mut ex = Exploration::new(views, &grid, fan(), 0.0, Duration::ZERO)
+            .with_order(ExplorationOrder::Random);
+        assert_eq!(ex.order(), ExplorationOrder::Random);
+        let mut exec = FakeExecutor::default();
+        let events = run_to_end(&mut ex, &mut grid, &mut exec);
+        // As listed, the useless view included; all three reached.
+        assert_eq!(joint_goals(&exec), vec![2.0, 0.0, 1.0]);
+        assert_eq!(ex.reached(), 3);
+        assert_eq!(events.last(), Some(&Event::ExplorationFinished));
+    }
+
+    #[test]
+    fn nbv_order_takes_the_useful_views_first() {
+        let mut grid = AreaGrid::new(&AOI, 0.02);
+        let views = views_one_looking_away();
+        let mut ex = Exploration::new(views, &grid, fan(), 0.0, Duration::ZERO)
+            .with_order(ExplorationOrder::Nbv)
+            .with_min_views(3);
+        let mut exec = FakeExecutor::default();
+        run_to_end(&mut ex, &mut grid, &mut exec);
+        // The view looking away has the smallest gain (0): visited last, and only because of
+        // min_views.
+        let goals = joint_goals(&exec);
+        assert_eq!(goals.len(), 3);
+        assert_eq!(goals[2], 2.0, "{goals:?}");
+    }
+
+    #[test]
+    fn min_views_overrides_the_gain_rule() {
+        // A threshold no view reaches: without min_views nothing is visited (see
+        // `exploration_stops_when_gain_is_too_small`); with min_views = 2 exactly two.
+        for order in [ExplorationOrder::Nbv, ExplorationOrder::Random] {
+            let mut grid = AreaGrid::new(&AOI, 0.02);
+            let mut ex = Exploration::new(views(), &grid, fan(), 1.0, Duration::ZERO)
+                .with_order(order)
+                .with_min_views(2);
+            let mut exec = FakeExecutor::default();
+            let events = run_to_end(&mut ex, &mut grid, &mut exec);
+            assert_eq!(exec.started.len(), 2, "{order:?}");
+            assert_eq!(
+                events,
+                vec![
+                    Event::ViewReached,
+                    Event::ViewReached,
+                    Event::ExplorationFinished
+                ]
+            );
+        }
+        // Counted in views reached: a failed view does not count, the next one is taken.
+        let mut grid = AreaGrid::new(&AOI, 0.02);
+        let mut ex = Exploration::new(views(), &grid, fan(), 1.0, Duration::ZERO)
+            .with_order(ExplorationOrder::Random)
+            .with_min_views(2);
+        let mut exec = FakeExecutor {
+            fail: vec![0],
+            ..Default::default()
+        };
+        run_to_end(&mut ex, &mut grid, &mut exec);
+        assert_eq!(joint_goals(&exec), vec![0.0, 1.0, 2.0]);
+        assert_eq!(ex.reached(), 2);
+        // More than there are views: every view once, then finished.
+        let mut grid = AreaGrid::new(&AOI, 0.02);
+        let mut ex = Exploration::new(views(), &grid, fan(), 1.0, Duration::ZERO).with_min_views(9);
+        let mut exec = FakeExecutor::default();
+        let events = run_to_end(&mut ex, &mut grid, &mut exec);
+        assert_eq!(exec.started.len(), 3);
+        assert_eq!(events.last(), Some(&Event::ExplorationFinished));
+    }
+
+    #[test]
+    fn the_gain_rule_ends_a_random_order_after_min_views() {
+        // Only the views looking away remain after the first: their gain is 0 < threshold.
+        let mut grid = AreaGrid::new(&AOI, 0.02);
+        let c = Point3::from(AOI.center_m);
+        let away = |i: usize| ViewPose {
+            index: i,
+            world_from_camera: look_at(
+                Point3::new(0.5, 0.0, 0.5),
+                Point3::new(0.5, 0.0, 1.5),
+                Vector3::z(),
+                0.0,
+            ),
+            q: vec![i as f64; 3],
+        };
+        let views = vec![
+            ViewPose {
+                index: 0,
+                world_from_camera: look_at(Point3::new(0.5, 0.0, 0.5), c, Vector3::z(), 0.0),
+                q: vec![0.0; 3],
+            },
+            away(1),
+            away(2),
+        ];
+        let mut ex = Exploration::new(views, &grid, fan(), 0.01, Duration::ZERO)
+            .with_order(ExplorationOrder::Random)
+            .with_min_views(1);
+        let mut exec = FakeExecutor::default();
+        let events = run_to_end(&mut ex, &mut grid, &mut exec);
+        assert_eq!(joint_goals(&exec), vec![0.0]);
+        assert_eq!(events.last(), Some(&Event::ExplorationFinished));
     }
 
     #[test]

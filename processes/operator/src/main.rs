@@ -715,19 +715,24 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
                                             tracing::info!(
                                                 feasible = set.views.len(),
                                                 rejected = set.rejected.len(),
+                                                order = ex.order.as_str(),
                                                 ms = started.elapsed().as_millis() as u64,
                                                 "view poses planned"
                                             );
                                             procedure.event(Event::ExplorationPlanned {
                                                 total: set.views.len() as u32,
                                             });
-                                            exploration = Some(Exploration::new(
-                                                set.views,
-                                                &g,
-                                                fan,
-                                                ex.min_gain_fraction,
-                                                Duration::from_millis(ex.settle_ms),
-                                            ));
+                                            exploration = Some(
+                                                Exploration::new(
+                                                    set.views,
+                                                    &g,
+                                                    fan,
+                                                    ex.min_gain_fraction,
+                                                    Duration::from_millis(ex.settle_ms),
+                                                )
+                                                .with_order(ex.order)
+                                                .with_min_views(ex.min_views),
+                                            );
                                         }
                                         Ok(set) => {
                                             let why = set

@@ -7,11 +7,18 @@
 //! and `flange_from_camera` the hand-eye transform of the robot config. The camera frame is
 //! the optical frame (x right, y down, z forward). The rotation about the optical axis does not
 //! change what the camera sees, so `roll_steps` rotations are tried for IK.
+//!
+//! The directions come from [`view_directions`]: with `order = "nbv"` a Fibonacci spiral over
+//! the cap ([`cap_directions`], evenly spread, visited by information gain), with `order =
+//! "random"` the paper's random view poses ([`random_cap_directions`]: uniform on the cap's
+//! area, seeded by `seed`, visited as drawn). Either way each direction goes through the same
+//! IK and collision filtering ([`plan_views_along`]).
 
 use nalgebra::{Isometry3, Point3, Rotation3, Translation3, Unit, UnitQuaternion, Vector3};
+use rand::{Rng, SeedableRng};
 use robot_model::{CollisionModel, IkOptions, IkSolver, Robot};
 
-use crate::config::ExplorationSection;
+use crate::config::{ExplorationOrder, ExplorationSection};
 use crate::procedure::AreaOfInterest;
 
 /// A view pose that the arm can reach.
@@ -74,6 +81,14 @@ pub struct ViewArm<'a> {
     pub ik: IkOptions,
 }
 
+/// Any rotation taking +z to `axis`.
+fn rotation_to(axis: Vector3<f64>) -> UnitQuaternion<f64> {
+    let axis = Unit::new_normalize(axis);
+    UnitQuaternion::rotation_between(&Vector3::z(), &axis).unwrap_or_else(|| {
+        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
+    })
+}
+
 /// `n` unit directions spread over the cap of half angle `half_angle_rad` around `axis`
 /// (a Fibonacci spiral on the cap: equal area per direction, the first near the axis).
 pub fn cap_directions(
@@ -81,11 +96,7 @@ pub fn cap_directions(
     half_angle_rad: f64,
     axis: Vector3<f64>,
 ) -> Vec<Unit<Vector3<f64>>> {
-    let axis = Unit::new_normalize(axis);
-    // Any rotation taking +z to the axis.
-    let to_axis = UnitQuaternion::rotation_between(&Vector3::z(), &axis).unwrap_or_else(|| {
-        UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI)
-    });
+    let to_axis = rotation_to(axis);
     let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
     let cos_min = half_angle_rad.cos();
     (0..n)
@@ -97,6 +108,48 @@ pub fn cap_directions(
             Unit::new_normalize(to_axis * local)
         })
         .collect()
+}
+
+/// `n` unit directions drawn independently and uniformly over the area of the cap of half
+/// angle `half_angle_rad` around `axis` (Archimedes: on a sphere, area is uniform in the
+/// height, so `cos θ` is uniform in `[cos half_angle, 1]` and the azimuth in `[0, 2π)`).
+/// Continuing to draw from the same `rng` gives further directions of the same distribution.
+pub fn random_cap_directions(
+    n: usize,
+    half_angle_rad: f64,
+    axis: Vector3<f64>,
+    rng: &mut impl Rng,
+) -> Vec<Unit<Vector3<f64>>> {
+    let to_axis = rotation_to(axis);
+    let cos_min = half_angle_rad.cos();
+    (0..n)
+        .map(|_| {
+            let cos_t = 1.0 - (1.0 - cos_min) * rng.random::<f64>();
+            let sin_t = (1.0 - cos_t * cos_t).max(0.0).sqrt();
+            let phi = std::f64::consts::TAU * rng.random::<f64>();
+            let local = Vector3::new(sin_t * phi.cos(), sin_t * phi.sin(), cos_t);
+            Unit::new_normalize(to_axis * local)
+        })
+        .collect()
+}
+
+/// The random generator of `order = "random"` for `seed` (ChaCha8: the same on every
+/// platform).
+pub fn direction_rng(seed: u64) -> rand_chacha::ChaCha8Rng {
+    rand_chacha::ChaCha8Rng::seed_from_u64(seed)
+}
+
+/// The `params.views` directions of the configured order: the spiral for `"nbv"`, the seeded
+/// random draw for `"random"`.
+pub fn view_directions(params: &ExplorationSection) -> Vec<Unit<Vector3<f64>>> {
+    let half = params.cap_half_angle_deg.to_radians();
+    let axis = Vector3::from(params.cap_axis);
+    match params.order {
+        ExplorationOrder::Nbv => cap_directions(params.views, half, axis),
+        ExplorationOrder::Random => {
+            random_cap_directions(params.views, half, axis, &mut direction_rng(params.seed))
+        }
+    }
 }
 
 /// The optical frame at `eye` looking at `target` (z forward), image "down" (y) along the
@@ -131,13 +184,26 @@ pub fn camera_pose(arm: &ViewArm<'_>, q: &[f64]) -> Result<Isometry3<f64>, ViewE
     Ok(arm.world_from_base * arm.robot.link_pose(q, arm.flange_link)? * arm.flange_from_camera)
 }
 
-/// Plans the view poses of `aoi`: `params.views` directions on the cap, each at
-/// `params.distance_m` from the centre looking at it; IK from `seed` (then from the previous
-/// solution), kept when collision-free and every link is `link_clearance_m` outside the area.
+/// Plans the view poses of `aoi`: the `params.views` directions of [`view_directions`] (the
+/// configured order), each at `params.distance_m` from the centre looking at it; IK from
+/// `seed` (then from the previous solution), kept when collision-free and every link is
+/// `link_clearance_m` outside the area.
 pub fn plan_views(
     arm: &ViewArm<'_>,
     aoi: &AreaOfInterest,
     params: &ExplorationSection,
+    seed: &[f64],
+) -> Result<ViewSet, ViewError> {
+    plan_views_along(arm, aoi, params, &view_directions(params), seed)
+}
+
+/// [`plan_views`] for the given unit directions (from the centre to the camera); a view's
+/// and a rejection's `index` is the position in `dirs`.
+pub fn plan_views_along(
+    arm: &ViewArm<'_>,
+    aoi: &AreaOfInterest,
+    params: &ExplorationSection,
+    dirs: &[Unit<Vector3<f64>>],
     seed: &[f64],
 ) -> Result<ViewSet, ViewError> {
     let mut ik = arm.ik;
@@ -152,11 +218,6 @@ pub fn plan_views(
     let centre = Point3::from(aoi.center_m);
     let centre_in_base = base_from_world * centre;
     let up = Vector3::from(params.cap_axis).normalize();
-    let dirs = cap_directions(
-        params.views,
-        params.cap_half_angle_deg.to_radians(),
-        Vector3::from(params.cap_axis),
-    );
     let mut set = ViewSet::default();
     let mut seed = seed.to_vec();
     for (index, d) in dirs.iter().enumerate() {
@@ -238,6 +299,58 @@ mod tests {
     }
 
     #[test]
+    fn random_cap_directions_are_uniform_on_the_cap() {
+        let axis = Vector3::new(1.0, 0.0, 1.0);
+        let a = axis.normalize();
+        let half = 50f64.to_radians();
+        let dirs = random_cap_directions(4000, half, axis, &mut direction_rng(3));
+        let cos_min = half.cos();
+        let mut heights = Vec::new();
+        for d in &dirs {
+            let c = d.dot(&a);
+            assert!(c >= cos_min - 1e-12, "outside the cap: {c}");
+            heights.push((1.0 - c) / (1.0 - cos_min));
+        }
+        // Uniform area = uniform height: each quarter of the height holds about a quarter.
+        for q in 0..4 {
+            let lo = q as f64 / 4.0;
+            let n = heights
+                .iter()
+                .filter(|h| **h >= lo && **h < lo + 0.25)
+                .count();
+            assert!((850..=1150).contains(&n), "quarter {q}: {n}");
+        }
+        // Azimuth: the mean direction lies on the axis.
+        let mean = dirs.iter().map(|d| d.into_inner()).sum::<Vector3<f64>>() / 4000.0;
+        assert!((mean.normalize() - a).norm() < 0.03, "{mean:?}");
+        // The same seed draws the same directions, another seed others.
+        let again = random_cap_directions(5, half, axis, &mut direction_rng(3));
+        assert_eq!(&again[..], &dirs[..5]);
+        let other = random_cap_directions(5, half, axis, &mut direction_rng(4));
+        assert_ne!(&other[..], &dirs[..5]);
+    }
+
+    #[test]
+    fn view_directions_follow_the_order() {
+        let mut p = ExplorationSection {
+            views: 7,
+            ..Default::default()
+        };
+        let spiral = view_directions(&p);
+        assert_eq!(
+            spiral,
+            cap_directions(7, p.cap_half_angle_deg.to_radians(), Vector3::z())
+        );
+        p.order = ExplorationOrder::Random;
+        let r1 = view_directions(&p);
+        assert_eq!(r1.len(), 7);
+        assert_ne!(r1, spiral);
+        assert_eq!(view_directions(&p), r1);
+        p.seed = 2;
+        assert_ne!(view_directions(&p), r1);
+    }
+
+    #[test]
     fn look_at_points_the_optical_axis_at_the_target() {
         let eye = Point3::new(0.3, -0.2, 0.5);
         let target = Point3::new(0.6, 0.0, 0.0);
@@ -285,23 +398,42 @@ mod tests {
             center_m: [0.55, 0.0, 0.05],
             radius_m: 0.12,
         };
-        let params = ExplorationSection {
-            views: 6,
-            distance_m: 0.4,
-            cap_half_angle_deg: 40.0,
-            ..Default::default()
-        };
         let seed = cfg.home_configuration(&robot).unwrap();
-        let set = plan_views(&arm, &aoi, &params, &seed).unwrap();
-        assert_eq!(set.views.len() + set.rejected.len(), 6);
-        assert!(
-            set.views.len() >= 3,
-            "too few feasible views: {:?}",
-            set.rejected
-        );
         let centre = Point3::from(aoi.center_m);
+        // Both orders' directions pass the same filter.
+        for order in [ExplorationOrder::Nbv, ExplorationOrder::Random] {
+            let params = ExplorationSection {
+                views: 6,
+                order,
+                distance_m: 0.4,
+                cap_half_angle_deg: 40.0,
+                ..Default::default()
+            };
+            let set = plan_views(&arm, &aoi, &params, &seed).unwrap();
+            assert_eq!(set.views.len() + set.rejected.len(), 6);
+            assert!(
+                set.views.len() >= 3,
+                "{order:?}: too few feasible views: {:?}",
+                set.rejected
+            );
+            let dirs = view_directions(&params);
+            for v in &set.views {
+                let eye = centre + dirs[v.index].into_inner() * 0.4;
+                assert!((v.world_from_camera.translation.vector - eye.coords).norm() < 1e-9);
+            }
+            check_views(&arm, &robot, &col, &set, centre);
+        }
+    }
+
+    fn check_views(
+        arm: &ViewArm<'_>,
+        robot: &Robot,
+        col: &CollisionModel,
+        set: &ViewSet,
+        centre: Point3<f64>,
+    ) {
         for v in &set.views {
-            let cam = camera_pose(&arm, &v.q).unwrap();
+            let cam = camera_pose(arm, &v.q).unwrap();
             assert!(
                 (cam.translation.vector - v.world_from_camera.translation.vector).norm() < 1e-3
             );
@@ -313,7 +445,7 @@ mod tests {
             );
             let d = (centre - Point3::from(cam.translation.vector)).norm();
             assert!((d - 0.4).abs() < 1e-3);
-            assert!(!col.in_self_collision(&robot, &v.q).unwrap());
+            assert!(!col.in_self_collision(robot, &v.q).unwrap());
             let limits = robot.joint_limits();
             for (q, l) in v.q.iter().zip(&limits) {
                 assert!(l.contains(*q));
