@@ -8,6 +8,8 @@
 //!   not fit;
 //! - [`views`] — exploration view poses on a spherical cap, IK-feasible and collision-free;
 //! - [`nbv`] — the area's occupancy grid and next-best-view selection by information gain;
+//! - [`coverage`] — offline coverage against the number of views, random and NBV order, on a
+//!   simulated scene (`operator coverage`);
 //! - [`executor`] — the [`executor::MotionExecutor`] trait, trajectory tracking and the
 //!   exploration sequencer;
 //! - [`api`] — JSON commands, replies, the status document, binary depth and mesh encodings;
@@ -24,6 +26,7 @@
 pub mod api;
 pub mod client;
 pub mod config;
+pub mod coverage;
 pub mod executor;
 pub mod nbv;
 pub mod procedure;

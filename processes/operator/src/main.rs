@@ -193,6 +193,73 @@ enum Cmd {
         #[arg(long)]
         keep: bool,
     },
+    /// Offline exploration benchmark (no pipeline): coverage of the area of interest against
+    /// the number of views, for random view poses (the paper's method) and next-best-view
+    /// order. See `operator::coverage`.
+    #[command(long_about = COVERAGE_ABOUT)]
+    Coverage(CoverageArgs),
+}
+
+const COVERAGE_ABOUT: &str = "\
+Offline exploration benchmark: coverage of the area of interest against the number of views, \
+for random view poses (the paper's method) and next-best-view order. No pipeline, no iceoryx2.
+
+The area (--radius) is centred on the --target object's true centre, as `operator scenario` \
+places it. The view poses are planned on the real arm with the config's [exploration] cap, \
+IK and collision filter. random: R runs (seeds S, S+1, ...), each drawing directions \
+uniformly on the cap until N are feasible, taken as drawn; reported as the median per number \
+of views. nbv: the feasible views of a Fibonacci spiral of --candidates directions (2 N by \
+default), taken greedily by expected information gain over the area's unknown cells (the \
+pipeline's gain; --camera-fov casts its rays over the simulated camera's field of view). Each view's depth image \
+is rendered by camera ingest's simulator (camera model and noise from --camera-config) and \
+integrated into the area's occupancy grid as the pipeline does.
+
+After k views: known = share of the area's grid cells no longer unknown; surface = share of \
+points sampled every 2 mm on the true object surfaces inside the area (supports excluded) \
+within 5 mm of a back-projected depth pixel of the views so far. The surface ceiling is what \
+all views of the evaluation together cover (undersides and insides no view sees keep it \
+below 100 %).
+
+Prints a table (views k | random known % | random surface % | nbv known % | nbv surface %) \
+and, as the last line, JSON {\"scene\":..,\"views\":N,\"random\":{\"known\":[..],\"surface\":[..]},\
+\"nbv\":{..},..}. Progress goes to stderr.";
+
+/// `operator coverage`.
+#[derive(clap::Args, Debug)]
+struct CoverageArgs {
+    /// Scene file (config/scenes/*.toml format).
+    #[arg(long)]
+    scene: PathBuf,
+    /// The object the area is centred on (an instance name of the scene; default: the first
+    /// object that is not a support).
+    #[arg(long)]
+    target: Option<String>,
+    /// Views taken per order, N.
+    #[arg(long, default_value_t = 10)]
+    views: usize,
+    /// Random runs, R (the median is reported).
+    #[arg(long, default_value_t = 5)]
+    runs: usize,
+    /// Seed of the first random run, S.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Spiral directions planned as NBV candidates (default: 2 N, so that about N are
+    /// feasible).
+    #[arg(long)]
+    candidates: Option<usize>,
+    /// Take the information gain's field of view from the simulated camera model instead of
+    /// [exploration] fov_deg (which is the real D435's, wider than the simulated image).
+    #[arg(long)]
+    camera_fov: bool,
+    /// Area-of-interest radius, m (the scenario's default).
+    #[arg(long, default_value_t = 0.2)]
+    radius: f64,
+    /// Camera ingest config giving the simulated camera model and noise.
+    #[arg(long, default_value = "config/camera_ingest.toml")]
+    camera_config: PathBuf,
+    /// Print only the JSON line on stdout (progress stays on stderr).
+    #[arg(long)]
+    json: bool,
 }
 
 fn main() -> ExitCode {
@@ -284,6 +351,7 @@ fn main() -> ExitCode {
                     ExitCode::from(3)
                 })
             }
+            Cmd::Coverage(args) => coverage_command(&config, &args),
             cmd => client_command(&config, cli.addr, cmd),
         }
     })();
@@ -294,6 +362,106 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// `operator coverage`: loads the scene, the camera and the arm, runs
+/// [`operator::coverage::compare`], prints the table and the JSON line.
+fn coverage_command(config: &OperatorConfig, a: &CoverageArgs) -> anyhow::Result<ExitCode> {
+    use operator::coverage;
+    anyhow::ensure!(
+        a.views >= 1 && a.runs >= 1,
+        "--views and --runs must be at least 1"
+    );
+    anyhow::ensure!(
+        a.radius.is_finite() && a.radius > 0.0,
+        "--radius must be positive"
+    );
+    let scene = camera_ingest::Scene::load(&a.scene)?;
+    let target = match &a.target {
+        Some(t) => t.clone(),
+        None => scene
+            .instances
+            .iter()
+            .find(|i| !i.support)
+            .map(|i| i.name.clone())
+            .context("the scene has no object that is not a support")?,
+    };
+    let label = scene
+        .label_of(&target)
+        .with_context(|| format!("no object `{target}` in {}", a.scene.display()))?;
+    let aoi = operator::procedure::AreaOfInterest {
+        center_m: scenario::target_centre(&scene, label),
+        radius_m: a.radius,
+    };
+    let text = std::fs::read_to_string(&a.camera_config)
+        .with_context(|| format!("reading {}", a.camera_config.display()))?;
+    let cam: camera_ingest::IngestConfig = transport::config::parse_toml(&text, &a.camera_config)?;
+    cam.validate().map_err(|(key, message)| {
+        anyhow::anyhow!("{}: `{key}`: {message}", a.camera_config.display())
+    })?;
+    let mut renderer = coverage::SimRenderer::new(
+        &scene,
+        cam.camera.model(),
+        cam.noise.clone(),
+        cam.camera.sensor(),
+    )?;
+
+    let robot_path = &config.robot.config;
+    let (robot, robot_cfg) = robot_model::load_robot_config(robot_path, &[])
+        .with_context(|| format!("loading the robot config {}", robot_path.display()))?;
+    let collision = robot_cfg
+        .collision_model(&robot, robot_path, &Default::default())
+        .context("building the robot's collision model")?;
+    let arm = ViewArm {
+        robot: &robot,
+        collision: &collision,
+        flange_link: &robot_cfg.hand_eye.parent_link,
+        flange_from_camera: robot_cfg.flange_from_camera(),
+        world_from_base: config.robot.world_from_base.isometry(),
+        ik: robot_cfg.ik.options(),
+    };
+    let q0 = robot_cfg.home_configuration(&robot)?;
+
+    let mut params = config.exploration.clone();
+    if a.camera_fov {
+        let m = cam.camera.model();
+        params.fov_deg = [
+            2.0 * (f64::from(m.width) / 2.0 / m.fx).atan().to_degrees(),
+            2.0 * (f64::from(m.height) / 2.0 / m.fy).atan().to_degrees(),
+        ];
+        eprintln!(
+            "coverage: gain field of view from the camera: {:.1} x {:.1} deg",
+            params.fov_deg[0], params.fov_deg[1]
+        );
+    }
+    let samples = coverage::object_surface_samples(&scene, &aoi, 0.002, a.seed);
+    let setup = coverage::Setup {
+        aoi,
+        params: &params,
+        samples: &samples,
+        surface_tolerance_m: 0.005,
+    };
+    let settings = coverage::Settings {
+        scene: scene.name.clone(),
+        target,
+        views: a.views,
+        runs: a.runs,
+        seed: a.seed,
+        candidates: a.candidates.unwrap_or(2 * a.views),
+        max_draws_per_view: 10,
+    };
+    let started = Instant::now();
+    let report = coverage::compare(&setup, &arm, &q0, &settings, &mut renderer, &mut |line| {
+        eprintln!(
+            "coverage: [{:5.1} s] {line}",
+            started.elapsed().as_secs_f64()
+        )
+    })?;
+    if !a.json {
+        print!("{}", report.table());
+    }
+    println!("{}", serde_json::to_string(&report)?);
+    Ok(ExitCode::SUCCESS)
 }
 
 fn print_outcome(o: &scenario::Outcome) {
@@ -361,7 +529,9 @@ fn client_command(
         Cmd::Execute { rank } => CommandRequest::Execute { rank },
         Cmd::Abort => CommandRequest::Abort,
         Cmd::Reset => CommandRequest::Reset,
-        Cmd::Run | Cmd::Scenario { .. } | Cmd::Soak { .. } => unreachable!("handled by the caller"),
+        Cmd::Run | Cmd::Scenario { .. } | Cmd::Soak { .. } | Cmd::Coverage(_) => {
+            unreachable!("handled by the caller")
+        }
     };
     let reply = client::command(addr, &request, token, timeout)?;
     if reply.accepted {
