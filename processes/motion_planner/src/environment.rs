@@ -18,7 +18,11 @@
 //!   inflation radius (half the voxel diagonal for a voxel); the points seed their nearest
 //!   node and an exact Euclidean distance transform (Felzenszwalb–Huttenlocher, separable
 //!   lower envelope of parabolas) gives the distance to the nearest seed, from which the
-//!   seed rounding (half a node diagonal) and the inflation are subtracted.
+//!   seed rounding (half a node diagonal) and the inflation are subtracted. A grid of points
+//!   only also keeps the points, bucketed by node: where the node bound falls short of what
+//!   a query needs (near an obstacle, where it is up to half a node diagonal, 17 mm at 2 cm
+//!   nodes, too low), the distance to the points within reach is computed exactly, so that
+//!   a clearance of a few millimetres means a few millimetres, not two centimetres.
 //!
 //! Obstacles outside the grid's box are ignored (counted in [`BuildStats`]).
 
@@ -262,6 +266,20 @@ pub struct DistanceGrid {
     dims: [usize; 3],
     values: Vec<f32>,
     max_distance: f64,
+    /// The obstacle points themselves, by node, when the grid holds points only: near an
+    /// obstacle, where the node bound is up to half a cell diagonal low, the distance is
+    /// computed from them exactly.
+    exact: Option<std::sync::Arc<ExactPoints>>,
+}
+
+/// Obstacle points bucketed by their nearest grid node (see [`DistanceGrid`]).
+#[derive(Debug)]
+struct ExactPoints {
+    /// `points[offsets[n]..offsets[n + 1]]` snapped to node `n`.
+    offsets: Vec<u32>,
+    points: Vec<[f32; 3]>,
+    /// Each point stands for a ball of this radius, m.
+    inflation: f64,
 }
 
 impl DistanceGrid {
@@ -338,7 +356,63 @@ impl DistanceGrid {
                 }
             }
         }
+        if best < enough
+            && let Some(e) = &self.exact
+        {
+            return best.max(self.exact_distance(e, p, enough));
+        }
         best
+    }
+
+    /// The distance from `p` to the nearest obstacle ball of `e`, exact up to `enough`
+    /// (capped at the grid's `max_distance`): at least that when nothing is nearer.
+    fn exact_distance(&self, e: &ExactPoints, p: &Vector3<f64>, enough: f64) -> f64 {
+        let radius = enough.min(self.max_distance) + e.inflation;
+        if !radius.is_finite() {
+            return f64::INFINITY;
+        }
+        // A point is at most half a cell diagonal from its node.
+        let reach = radius + 0.5 * 3f64.sqrt() * self.resolution;
+        let mut lo = [0usize; 3];
+        let mut hi = [0usize; 3];
+        for a in 0..3 {
+            let rel = (p[a] - self.origin[a]) / self.resolution;
+            let r = reach / self.resolution;
+            let max = (self.dims[a] - 1) as f64;
+            lo[a] = (rel - r).ceil().clamp(0.0, max) as usize;
+            hi[a] = (rel + r).floor().clamp(0.0, max) as usize;
+            if rel + r < 0.0 || rel - r > max {
+                return radius - e.inflation;
+            }
+        }
+        let mut best2 = radius * radius;
+        let (px, py, pz) = (p.x, p.y, p.z);
+        for k in lo[2]..=hi[2] {
+            for j in lo[1]..=hi[1] {
+                let row = self.index(0, j, k);
+                let (a, b) = (
+                    e.offsets[row + lo[0]] as usize,
+                    e.offsets[row + hi[0] + 1] as usize,
+                );
+                for q in &e.points[a..b] {
+                    let (dx, dy, dz) = (
+                        f64::from(q[0]) - px,
+                        f64::from(q[1]) - py,
+                        f64::from(q[2]) - pz,
+                    );
+                    let d2 = dx * dx + dy * dy + dz * dz;
+                    if d2 < best2 {
+                        best2 = d2;
+                    }
+                }
+            }
+        }
+        if best2 >= radius * radius {
+            // Nothing within the radius: at least `enough` (or the cap) away.
+            return radius - e.inflation;
+        }
+        // Less a micrometre for the points' f32 rounding: still a lower bound.
+        best2.sqrt() - e.inflation - 1e-6
     }
 }
 
@@ -349,6 +423,8 @@ pub struct GridBuilder {
     seeds: Vec<bool>,
     seed_inflation: f64,
     stats: BuildStats,
+    /// The points added, with their nodes (for [`DistanceGrid`]'s exact near field).
+    points: Vec<(u32, [f32; 3])>,
 }
 
 impl GridBuilder {
@@ -364,10 +440,12 @@ impl GridBuilder {
                 dims,
                 values: vec![max_distance as f32; n],
                 max_distance,
+                exact: None,
             },
             seeds: Vec::new(),
             seed_inflation: 0.0,
             stats: BuildStats::default(),
+            points: Vec::new(),
         }
     }
 
@@ -438,7 +516,10 @@ impl GridBuilder {
                 idx[a] = r as usize;
             }
             if inside {
-                self.seeds[g.index(idx[0], idx[1], idx[2])] = true;
+                let n = g.index(idx[0], idx[1], idx[2]);
+                self.seeds[n] = true;
+                self.points
+                    .push((n as u32, [p.x as f32, p.y as f32, p.z as f32]));
                 self.stats.points += 1;
             } else {
                 self.stats.points_outside += 1;
@@ -448,6 +529,30 @@ impl GridBuilder {
 
     /// The finished grid and what went into it.
     pub fn build(mut self) -> (DistanceGrid, BuildStats) {
+        // Points only (no analytic shapes, whose surfaces are not kept): the exact near
+        // field. The points are rounded to f32, at most 0.1 um off at robot distances, which
+        // the inflation (millimetres) dwarfs.
+        if self.stats.shapes == 0 && !self.points.is_empty() {
+            let n = self.grid.values.len();
+            let mut offsets = vec![0u32; n + 1];
+            for &(node, _) in &self.points {
+                offsets[node as usize + 1] += 1;
+            }
+            for i in 0..n {
+                offsets[i + 1] += offsets[i];
+            }
+            let mut fill = offsets.clone();
+            let mut points = vec![[0f32; 3]; self.points.len()];
+            for &(node, q) in &self.points {
+                points[fill[node as usize] as usize] = q;
+                fill[node as usize] += 1;
+            }
+            self.grid.exact = Some(std::sync::Arc::new(ExactPoints {
+                offsets,
+                points,
+                inflation: self.seed_inflation,
+            }));
+        }
         if self.seeds.iter().any(|&s| s) {
             let g = &mut self.grid;
             let squared = edt3(&self.seeds, g.dims);
@@ -672,7 +777,31 @@ mod tests {
             if truth < 0.25 && p.abs().max() < 0.5 {
                 assert!(truth - lb < 0.05 * 3f64.sqrt() * 1.5, "{truth} vs {lb}");
             }
+            // Points only: exact within the cap (the nodes' bound alone is up to half a node
+            // diagonal, 43 mm here, too low).
+            if truth < 0.3 {
+                assert!(truth - lb < 1e-5, "exact near field: {truth} vs {lb}");
+            }
+            // Stopping early keeps a valid bound, and an exact one below `enough`.
+            let early = g.lower_bound_above(&p, 0.1);
+            assert!(early <= truth + 1e-9);
+            if truth < 0.1 {
+                assert!(truth - early < 1e-5, "{truth} vs {early}");
+            } else if truth > 0.1 + 1e-5 {
+                // Far enough is far enough: no false contact at the threshold.
+                assert!(early >= 0.1, "{truth} vs {early}");
+            }
         }
+        // With a shape in the grid, no exact near field (the shape's surface is not kept):
+        // the bound stays the nodes'.
+        let mut b = GridBuilder::new([-0.5; 3], [0.5; 3], 0.05, 0.3);
+        b.add_points(pts.iter().copied(), 0.0);
+        b.add_shape(
+            &Isometry3::translation(2.0, 2.0, 2.0),
+            &SolidShape::Sphere { radius_m: 0.01 },
+        );
+        let (g, _) = b.build();
+        assert!(g.exact.is_none());
     }
 
     #[test]
