@@ -337,7 +337,7 @@ impl Default for GraspSection {
             lift_distance_m: 0.10,
             retreat_distance_m: 0.05,
             open_margin_m: 0.02,
-            close_squeeze_m: 0.005,
+            close_squeeze_m: 0.010,
             contact_links: vec![
                 "gripper_base_link".into(),
                 "finger_left_link".into(),
