@@ -83,8 +83,16 @@ pub struct DetectStats {
     pub degenerate_frames: usize,
     /// Hands (sample × orientation × placement) evaluated.
     pub hands_evaluated: usize,
-    /// Hands rejected for collision or for enclosing another object.
+    /// Hands rejected for collision or for enclosing another object (the sum of the four
+    /// counters below).
     pub rejected_collision: usize,
+    /// Of those: no point of the segment between the fingers.
+    pub rejected_empty: usize,
+    /// Of those: the fingers or the hand body would hit a point before the fingertips reach
+    /// `init_bite` past the object's front.
+    pub rejected_blocked: usize,
+    /// Of those: another object's point between the fingers stops them before that depth.
+    pub rejected_foreign: usize,
     /// Hands rejected by the antipodal test or the aperture.
     pub rejected_not_antipodal: usize,
     /// Candidates returned (best placement per sample and orientation).
@@ -239,6 +247,28 @@ struct Hand {
     x_front: f64,
 }
 
+/// Why a hand placement is impossible.
+#[derive(Clone, Copy)]
+enum Blocked {
+    /// No segment point between the fingers.
+    Empty,
+    /// The fingers or the hand body hit something first.
+    Body,
+    /// Another object between the fingers.
+    Foreign,
+}
+
+impl DetectStats {
+    fn reject(&mut self, why: Blocked) {
+        self.rejected_collision += 1;
+        match why {
+            Blocked::Empty => self.rejected_empty += 1,
+            Blocked::Body => self.rejected_blocked += 1,
+            Blocked::Foreign => self.rejected_foreign += 1,
+        }
+    }
+}
+
 /// Runs candidate generation on `segment` (points of the object) with `scene` (every other
 /// point that the hand must not touch; may contain the segment's points too), seen from
 /// `viewpoint` (for normal orientation). Returns candidates sorted by `q_gpd`, best first.
@@ -306,6 +336,7 @@ pub fn detect_oriented(
         .to_radians()
         .cos();
     let half_h = hand.hand_height / 2.0;
+    let preshape = params.preshape_margin > 0.0;
 
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(params.seed);
     let n_samples = params.num_samples.min(seg.len());
@@ -473,12 +504,13 @@ pub fn detect_oriented(
                     })?;
                 Some((ymin, ymax))
             };
-            let place = |yc: f64| -> Option<Hand> {
-                let (lo, hi) = (yc - w / 2.0, yc + w / 2.0);
+            // A hand centred at `yc` with its fingers' inner faces `half` from the centre.
+            let place = |yc: f64, half: f64| -> Result<Hand, Blocked> {
+                let (lo, hi) = (yc - half, yc + half);
                 let x_front_all = bins.min(&bins.min_all, lo + clr, hi - clr);
                 let x_front = bins.min(&bins.min_segment, lo + clr, hi - clr);
                 if !x_front.is_finite() {
-                    return None;
+                    return Err(Blocked::Empty);
                 }
                 let fingers = bins
                     .min(&bins.min_all, lo - fw - clr, lo + clr)
@@ -493,26 +525,44 @@ pub fn detect_oriented(
                 // of its base that segmentation gave to the support, a neighbour) stops the
                 // hand before it: the fingertips close clear of it, on the object alone.
                 let foreign = bins.min(&bins.min_foreign, lo + clr, hi - clr);
-                let t = (x_front_all + hd - clr)
+                let t_body = (x_front_all + hd - clr)
                     .min(fingers - clr)
-                    .min(palm + hd - clr)
-                    .min(foreign - clr);
+                    .min(palm + hd - clr);
+                let t = t_body.min(foreign - clr);
                 let t_min = (x_front + hand.init_bite).max(0.0);
-                if t < t_min {
-                    return None;
+                if t_body < t_min {
+                    return Err(Blocked::Body);
                 }
-                Some(Hand { t, x_front })
+                if t < t_min {
+                    return Err(Blocked::Foreign);
+                }
+                Ok(Hand { t, x_front })
             };
             let mut best: Option<Candidate> = None;
             for j in 0..params.num_finger_placements {
                 stats.hands_evaluated += 1;
                 let y0 = -w / 2.0 + w * (j as f64 + 0.5) / params.num_finger_placements as f64;
-                let Some(h0) = place(y0) else {
-                    stats.rejected_collision += 1;
-                    continue;
+                // How deep the fully open hand reaches; a pre-shaped hand only needs the
+                // minimum bite here (its fingers are checked where they will be, below).
+                let reach = if preshape {
+                    let x_front =
+                        bins.min(&bins.min_segment, y0 - w / 2.0 + clr, y0 + w / 2.0 - clr);
+                    if !x_front.is_finite() {
+                        stats.reject(Blocked::Empty);
+                        continue;
+                    }
+                    (x_front + hand.init_bite).max(0.0)
+                } else {
+                    match place(y0, w / 2.0) {
+                        Ok(h) => h.t,
+                        Err(why) => {
+                            stats.reject(why);
+                            continue;
+                        }
+                    }
                 };
                 // The object between the fingers of the open hand.
-                let Some((ymin, ymax)) = extremes(y0 - w / 2.0, y0 + w / 2.0, h0.t) else {
+                let Some((ymin, ymax)) = extremes(y0 - w / 2.0, y0 + w / 2.0, reach) else {
                     stats.rejected_not_antipodal += 1;
                     continue;
                 };
@@ -521,19 +571,57 @@ pub fn detect_oriented(
                     stats.rejected_not_antipodal += 1;
                     continue;
                 }
-                // Re-centre the symmetric gripper on the object and check again.
+                // Re-centre the symmetric gripper on the object (pre-shaped: open just past
+                // it) and check again.
                 let yc = 0.5 * (ymin + ymax);
-                let Some(h) = place(yc) else {
-                    stats.rejected_collision += 1;
-                    continue;
+                let half_for = |width: f64| {
+                    if preshape {
+                        (0.5 * width + params.preshape_margin + clr).min(w / 2.0)
+                    } else {
+                        w / 2.0
+                    }
                 };
-                let (lo, hi) = (yc - w / 2.0, yc + w / 2.0);
+                let mut half = half_for(width);
+                // The pre-shaped hand reaches deeper, where the object may be wider than at
+                // the minimum bite: the lanes were checked for the finger opened to `half`,
+                // the planner opens it to the final width plus the margin, which must stay
+                // inside the checked lane (2 clearances wide beyond the finger). One more
+                // placement at the wider opening, then give up.
+                let mut placed = None;
+                for _ in 0..2 {
+                    let h = match place(yc, half) {
+                        Ok(h) => h,
+                        Err(why) => {
+                            placed = Some(Err(Some(why)));
+                            break;
+                        }
+                    };
+                    let Some((ymin, ymax)) = extremes(yc - half, yc + half, h.t) else {
+                        placed = Some(Err(None));
+                        break;
+                    };
+                    let wider = (ymax - yc).max(yc - ymin) + params.preshape_margin + clr;
+                    if !preshape || wider <= half + 2.0 * clr {
+                        placed = Some(Ok((h, ymin, ymax)));
+                        break;
+                    }
+                    half = wider.min(w / 2.0);
+                    placed = Some(Err(None));
+                }
+                let (h, ymin, ymax) = match placed {
+                    Some(Ok(v)) => v,
+                    Some(Err(Some(why))) => {
+                        stats.reject(why);
+                        continue;
+                    }
+                    _ => {
+                        stats.rejected_not_antipodal += 1;
+                        continue;
+                    }
+                };
+                let (lo, hi) = (yc - half, yc + half);
                 let inside =
                     |q: &&SlabPoint| q.y > lo && q.y < hi && q.x >= h.x_front && q.x <= h.t;
-                let Some((ymin, ymax)) = extremes(lo, hi, h.t) else {
-                    stats.rejected_not_antipodal += 1;
-                    continue;
-                };
                 let width = ymax - ymin;
                 if !(width >= params.min_aperture && width <= w - 2.0 * clr) {
                     stats.rejected_not_antipodal += 1;

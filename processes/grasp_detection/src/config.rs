@@ -19,6 +19,10 @@ pub struct GraspConfig {
     pub detect: DetectParams,
     /// `[validation]`: IK, limits and collision checks on the robot.
     pub validation: ValidationParams,
+    /// `[support]`: the object's flank that the map labelled as its support.
+    pub support: crate::support::SupportParams,
+    /// `[plan_check]`: the best valid grasps planned by the motion planner's library.
+    pub plan_check: crate::plan_check::PlanCheckParams,
     /// `[ranking]`: weights of the paper's Eq. 8.
     pub ranking: RankingWeights,
     /// `[robot]`: which robot and where it stands.
@@ -46,6 +50,9 @@ pub struct ProcessSection {
     /// The learned classifier scores at most this many candidates per selection (0: all;
     /// about 0.1 ms each): each sample's best first.
     pub max_rescored: usize,
+    /// When set, every selection's input (segment and scene points, IK seed) is written into
+    /// this folder as a [`crate::dump::SelectionDump`] for `grasp_detection select --input`.
+    pub dump_dir: Option<PathBuf>,
 }
 
 impl Default for ProcessSection {
@@ -55,6 +62,7 @@ impl Default for ProcessSection {
             map_timeout_ms: 2000,
             min_segment_points: 30,
             max_rescored: 500,
+            dump_dir: None,
         }
     }
 }

@@ -120,6 +120,11 @@ pub struct DetectParams {
     /// object's surface that carry a neighbour's label would otherwise stop every hand
     /// before the object.
     pub own_radius: f64,
+    /// Pre-shaped opening: the fingers open only this far beyond the object on each side
+    /// (the motion planner opens the gripper to the grasp width plus its `open_margin_m`,
+    /// so this must be at least half of that), m; the finger lanes are checked there, not at
+    /// the hand's full aperture. 0: GPD's hand, always fully open.
+    pub preshape_margin: f64,
     /// Seed of the sampler.
     pub seed: u64,
 }
@@ -139,6 +144,7 @@ impl Default for DetectParams {
             min_aperture: 0.002,
             clearance: 0.004,
             own_radius: 0.006,
+            preshape_margin: 0.0,
             seed: 1,
         }
     }
@@ -151,11 +157,12 @@ impl DetectParams {
             && self.nn_radius > 0.0
             && self.contact_band > 0.0
             && self.clearance >= 0.0
-            && self.own_radius >= 0.0)
+            && self.own_radius >= 0.0
+            && self.preshape_margin >= 0.0)
         {
             return Err(
-                "voxel_size, nn_radius and contact_band must be positive, clearance and \
-                 own_radius non-negative"
+                "voxel_size, nn_radius and contact_band must be positive, clearance, \
+                 own_radius and preshape_margin non-negative"
                     .into(),
             );
         }

@@ -1,6 +1,6 @@
 //! `grasp_detection`: the pipeline process (`run`: on the operator's segment selection, fetch
 //! the segment's map points from fusion, detect, validate, rank, publish `GraspCandidates`)
-//! and the offline `detect` on PCD files.
+//! and the offline `detect` on PCD files and `select` on a dumped selection.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -61,6 +61,25 @@ enum Command {
         #[arg(long, default_value_t = 0)]
         top: usize,
     },
+    /// Replay one selection offline: what `run` does on a `SelectSegment` command (detect,
+    /// re-score, validate on the robot, rank), on a dump the process wrote with
+    /// `[process] dump_dir` set (segment and scene map points, IK seed).
+    ///
+    /// Prints the counters (hands evaluated and rejected, candidates, rejections by cause and
+    /// by link), the ranked valid grasps, then as the last line one JSON object
+    /// `{"segment_id","points","scene_points","candidates","valid","detection":{..},"rejections":{..},"grasps":[..],"detect_ms","validate_ms"}`
+    /// (grasps in the robot base frame).
+    Select {
+        /// A `selection-<segment>-<ms>.json` dump.
+        #[arg(long)]
+        input: PathBuf,
+        /// JSON only (no table).
+        #[arg(long)]
+        json: bool,
+        /// Print at most this many valid grasps (best first).
+        #[arg(long, default_value_t = 10)]
+        top: usize,
+    },
 }
 
 fn load_points(path: &Path) -> anyhow::Result<(Vec<Point3<f64>>, Point3<f64>)> {
@@ -97,11 +116,147 @@ fn p3(p: &Point3<f64>) -> [f64; 3] {
     [p.x, p.y, p.z]
 }
 
+/// `grasp_detection select`.
+fn select(config: &GraspConfig, input: &Path, json: bool, top: usize) -> anyhow::Result<()> {
+    use grasp_detection::selection::{SelectionContext, grasps_for_segment};
+    let dump = grasp_detection::dump::SelectionDump::read(input)?;
+    let (_robot, mut validator, _home, _frame) = process::robot_and_validator(config)?;
+    let scorer = GeometricScorer {
+        friction_cone_deg: config.detect.friction_cone_deg,
+        min_viable: config.detect.min_viable,
+    };
+    let scoring = grasp_detection::classifier::Scoring::from_config(&config.scoring)
+        .context("loading the grasp-quality model")?;
+    let world_from_base = config.robot.world_from_base.isometry();
+    let mut plan_check = grasp_detection::plan_check::PlanCheck::new(&config.plan_check)
+        .context("setting up the plan check")?;
+    let (segment, scene) = (dump.segment_points(), dump.scene_points());
+    let r = grasps_for_segment(
+        &segment,
+        &scene,
+        SelectionContext {
+            world_from_base,
+            hand: &config.hand,
+            detect: &config.detect,
+            support: &config.support,
+            scorer: &scorer,
+            scoring: &scoring,
+            max_rescored: config.process.max_rescored,
+            validator: &mut validator,
+            plan_check: plan_check.as_mut(),
+            seed: &dump.seed,
+            fallback_viewpoint_world: world_from_base * Point3::new(0.0, 0.0, 1.0),
+        },
+    )
+    .with_context(|| format!("detecting grasps on {}", input.display()))?;
+    let grasps: Vec<serde_json::Value> = r
+        .valid
+        .iter()
+        .take(top)
+        .map(|g| {
+            let c = &g.candidate;
+            serde_json::json!({
+                "position": p3(&c.position),
+                "approach": v3(&c.approach),
+                "closing": v3(&c.closing),
+                "width": c.width,
+                "q_gpd": c.q_gpd,
+                "q_grasp_score": g.terms.q_grasp,
+                "q_grasp": g.q_grasp,
+            })
+        })
+        .collect();
+    if !json {
+        let d = &r.detect_stats;
+        println!(
+            "segment {}: {} points ({} after downsampling), {} scene points ({})",
+            dump.segment_id,
+            segment.len(),
+            d.segment_points,
+            scene.len(),
+            d.scene_points
+        );
+        println!(
+            "support: {} planar support label(s), {} of their points given back to the segment",
+            r.flank.supports, r.flank.reclaimed
+        );
+        println!(
+            "hands: {} evaluated, {} in collision (empty {}, body {}, foreign {}), {} not antipodal; {} candidates ({:.0} ms)",
+            d.hands_evaluated,
+            d.rejected_collision,
+            d.rejected_empty,
+            d.rejected_blocked,
+            d.rejected_foreign,
+            d.rejected_not_antipodal,
+            r.candidates.len(),
+            r.detect_ms
+        );
+        let j = &r.rejections;
+        println!(
+            "validation: {} valid; rejected ik {}, limits {}, collision {} (self {}, map {:?}), refused by the planner {}, untried {} ({:.0} ms)",
+            r.valid.len(),
+            j.ik,
+            j.limits,
+            j.collision,
+            j.self_collision,
+            j.map_collision_links,
+            j.refused,
+            j.untried,
+            r.validate_ms
+        );
+        let p = &r.plan_check;
+        println!(
+            "plan check: {} planned, {} refused {:?} ({} ms)",
+            p.planned, p.refused, p.reasons, p.time_ms
+        );
+        for (i, g) in r.valid.iter().take(top).enumerate() {
+            let c = &g.candidate;
+            println!(
+                "{i:>3} Q {:+.3}  q_gpd {:.3}  width {:5.1} mm  at [{:+.3} {:+.3} {:+.3}]  approach [{:+.2} {:+.2} {:+.2}]",
+                g.terms.q_grasp,
+                c.q_gpd,
+                c.width * 1e3,
+                c.position.x,
+                c.position.y,
+                c.position.z,
+                c.approach.x,
+                c.approach.y,
+                c.approach.z
+            );
+        }
+    }
+    let out = serde_json::json!({
+        "segment_id": dump.segment_id,
+        "points": segment.len(),
+        "scene_points": scene.len(),
+        "candidates": r.candidates.len(),
+        "valid": r.valid.len(),
+        "detection": r.detect_stats,
+        "flank": r.flank,
+        "plan_check": r.plan_check,
+        "rejections": {
+            "ik": r.rejections.ik,
+            "limits": r.rejections.limits,
+            "collision": r.rejections.collision,
+            "self_collision": r.rejections.self_collision,
+            "map_collision_links": r.rejections.map_collision_links,
+            "refused": r.rejections.refused,
+            "untried": r.rejections.untried,
+        },
+        "grasps": grasps,
+        "detect_ms": r.detect_ms,
+        "validate_ms": r.validate_ms,
+    });
+    println!("{out}");
+    Ok(())
+}
+
 fn try_main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     let mut config = GraspConfig::load(cli.config.as_deref())?;
     match cli.command {
         Command::Run => process::run(&config)?,
+        Command::Select { input, json, top } => select(&config, &input, json, top)?,
         Command::Detect {
             cloud,
             scene,

@@ -11,6 +11,7 @@ use std::time::Duration;
 
 use anyhow::Context;
 use grasp_detection::config::GraspConfig;
+use grasp_detection::dump::SelectionDump;
 use grasp_detection::quality::GeometricScorer;
 use grasp_detection::selection::{SelectionContext, fill_message, grasps_for_segment};
 use grasp_detection::validate::{GraspValidator, ValidatorSetup};
@@ -56,17 +57,20 @@ struct Done {
     >,
 }
 
-pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
+/// The robot (leaked: the validator borrows it for the life of the process), its validator
+/// and its home configuration, from `config`.
+pub fn robot_and_validator(
+    config: &GraspConfig,
+) -> anyhow::Result<(&'static Robot, GraspValidator<'static>, Vec<f64>, FrameId)> {
     let path = &config.robot.config;
     let (robot, robot_config) = robot_model::load_robot_config(path, &[])
         .with_context(|| format!("loading the robot config {}", path.display()))?;
-    // The validator borrows the robot for the life of the process.
     let robot: &'static Robot = Box::leak(Box::new(robot));
     let srdf = robot_config
         .srdf
         .as_ref()
         .map(|s| path.parent().unwrap_or(std::path::Path::new(".")).join(s));
-    let mut validator = GraspValidator::new(
+    let validator = GraspValidator::new(
         robot,
         ValidatorSetup {
             tip: &robot_config.tcp.parent_link,
@@ -79,6 +83,19 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
         },
     )
     .context("setting up the grasp validator")?;
+    let home = robot_config
+        .home_configuration(robot)
+        .context("the robot config's home configuration")?;
+    let base_frame = robot
+        .links()
+        .first()
+        .map(|l| FrameId::truncating(&l.name))
+        .unwrap_or_else(|| FrameId::truncating(&robot_config.tcp.parent_link));
+    Ok((robot, validator, home, base_frame))
+}
+
+pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
+    let (robot, mut validator, mut seed, base_frame) = robot_and_validator(config)?;
     let scorer = GeometricScorer {
         friction_cone_deg: config.detect.friction_cone_deg,
         min_viable: config.detect.min_viable,
@@ -87,9 +104,6 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
         .context("loading the grasp-quality model")?;
     tracing::info!(scoring = scoring.name(), "grasp quality");
     let world_from_base = config.robot.world_from_base.isometry();
-    let mut seed = robot_config
-        .home_configuration(robot)
-        .context("the robot config's home configuration")?;
 
     // Detection, re-scoring and validation take from tens of ms (release) to seconds (debug
     // builds, big segments): they run on a worker thread, so that the event loop keeps its
@@ -99,8 +113,12 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
     let (done_tx, done_rx) = std::sync::mpsc::channel::<Done>();
     let hand = config.hand;
     let detect = config.detect.clone();
+    let support = config.support;
     let max_rescored = config.process.max_rescored;
     let viewpoint = world_from_base * Point3::new(0.0, 0.0, 1.0);
+    let dump_dir = config.process.dump_dir.clone();
+    let mut plan_check = grasp_detection::plan_check::PlanCheck::new(&config.plan_check)
+        .context("setting up the plan check")?;
     std::thread::Builder::new()
         .name("grasp-worker".into())
         .spawn(move || {
@@ -114,6 +132,13 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                     job = newer;
                 }
                 let (segment, scene) = job.points.split_at(job.n_seg);
+                if let Some(dir) = &dump_dir {
+                    let dump = SelectionDump::new(job.segment_id, &job.seed, segment, scene);
+                    match dump.write_into(dir) {
+                        Ok(path) => tracing::info!(path = %path.display(), "selection dumped"),
+                        Err(e) => tracing::warn!(%e, "could not dump the selection"),
+                    }
+                }
                 let result = grasps_for_segment(
                     segment,
                     scene,
@@ -121,10 +146,12 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                         world_from_base,
                         hand: &hand,
                         detect: &detect,
+                        support: &support,
                         scorer: &scorer,
                         scoring: &scoring,
                         max_rescored,
                         validator: &mut validator,
+                        plan_check: plan_check.as_mut(),
                         seed: &job.seed,
                         fallback_viewpoint_world: viewpoint,
                     },
@@ -149,12 +176,6 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
     let client = MapClient::new(rt.node(), &rt.config().config)
         .context("opening fusion's points service")?;
     let timeout = Duration::from_millis(config.process.map_timeout_ms);
-    let base_frame = FrameId::truncating(&robot_config.tcp.parent_link);
-    let base_frame = robot
-        .links()
-        .first()
-        .map(|l| FrameId::truncating(&l.name))
-        .unwrap_or(base_frame);
     // The segment the operator selected last: answers for others (superseded) are dropped.
     let mut latest_selection: Option<u32> = None;
     let publish_none = |segment_id: u32| {
@@ -267,6 +288,8 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                     validate_ms = result.validate_ms,
                     rejections = ?result.rejections,
                     detection = ?result.detect_stats,
+                    flank = ?result.flank,
+                    plan_check = ?result.plan_check,
                     "grasps ranked"
                 );
                 rt.set_state(HealthState::Running, &detail);

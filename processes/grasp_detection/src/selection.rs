@@ -4,12 +4,16 @@
 //!
 //! 1. The segment's and the surrounding scene's surface points (world frame) are brought into
 //!    the robot base frame.
-//! 2. Antipodal candidates on the segment ([`crate::candidates::detect_oriented`]), the PCA
+//! 2. The object's lower flank that the map gave its support (floor, table) goes back to the
+//!    segment ([`crate::support`]).
+//! 3. Antipodal candidates on the segment ([`crate::candidates::detect_oriented`]), the PCA
 //!    normals oriented like the map's outward TSDF normals (an object fused from several
 //!    views has no single viewpoint), every hand checked against the scene's points too.
-//! 3. Validation and ranking on the robot ([`crate::validate::GraspValidator`]) against the
-//!    whole map (segment and scene), IK seeded from the arm's current joint positions.
-//! 4. [`fill_message`] writes the ranked valid grasps into a `GraspCandidates` message.
+//! 4. Validation and ranking on the robot ([`crate::validate::GraspValidator`]) against the
+//!    whole map (segment and scene), IK seeded from the arm's current joint positions; each
+//!    grasp that passes is planned by the motion planner's library ([`crate::plan_check`])
+//!    and dropped when it refuses.
+//! 5. [`fill_message`] writes the ranked valid grasps into a `GraspCandidates` message.
 
 use std::time::Instant;
 
@@ -21,7 +25,9 @@ use crate::candidates::{Candidate, DetectError, DetectStats, detect_oriented};
 use crate::classifier::Scoring;
 use crate::cloud::NormalOrientation;
 use crate::hand::{DetectParams, HandGeometry};
+use crate::plan_check::{PlanCheck, PlanCheckStats};
 use crate::quality::GraspScorer;
+use crate::support::{FlankStats, SupportParams, reclaim_flank};
 use crate::validate::{GraspValidator, Rejections, ValidGrasp};
 
 /// The outcome of one selection.
@@ -35,6 +41,10 @@ pub struct SelectionResult {
     pub rejections: Rejections,
     /// Candidate generation statistics.
     pub detect_stats: DetectStats,
+    /// What [`crate::support::reclaim_flank`] gave back to the segment.
+    pub flank: FlankStats,
+    /// What the motion planner said of the best valid grasps.
+    pub plan_check: PlanCheckStats,
     /// Candidate generation and scoring time, ms.
     pub detect_ms: f64,
     /// Validation and ranking time, ms.
@@ -50,6 +60,8 @@ pub struct SelectionContext<'a, 'r> {
     pub hand: &'a HandGeometry,
     /// Candidate generation settings.
     pub detect: &'a DetectParams,
+    /// The support's flank given back to the segment.
+    pub support: &'a SupportParams,
     /// The geometric `Q_GPD` that picks the finger placement within each orientation.
     pub scorer: &'a dyn GraspScorer,
     /// The final grasp quality: the geometric score, or the learned classifier re-scoring
@@ -60,6 +72,8 @@ pub struct SelectionContext<'a, 'r> {
     pub max_rescored: usize,
     /// Validation and ranking on the robot.
     pub validator: &'a mut GraspValidator<'r>,
+    /// The motion planner's check of the best valid grasps (none: not checked).
+    pub plan_check: Option<&'a mut PlanCheck>,
     /// Current joint positions (robot joint order): the IK seed.
     pub seed: &'a [f64],
     /// Camera position in the world frame, for points without a map normal nearby.
@@ -82,6 +96,9 @@ pub fn grasps_for_segment(
     scene: &[SurfacePoint],
     ctx: SelectionContext<'_, '_>,
 ) -> Result<SelectionResult, DetectError> {
+    ctx.support.validate().map_err(DetectError::Params)?;
+    let (mut segment, mut scene) = (segment.to_vec(), scene.to_vec());
+    let flank = reclaim_flank(&mut segment, &mut scene, ctx.support);
     let base_from_world = ctx.world_from_base.inverse();
     let (seg_points, seg_normals): (Vec<Point3<f64>>, Vec<Vector3<f64>>) =
         segment.iter().map(|p| to_base(&base_from_world, p)).unzip();
@@ -115,13 +132,27 @@ pub fn grasps_for_segment(
     let t1 = Instant::now();
     let mut map = scene_points;
     map.extend_from_slice(&seg_points);
-    let (valid, rejections) = ctx.validator.validate(&candidates, &map, ctx.seed);
+    let (valid, rejections, plan_check) = match ctx.plan_check {
+        Some(pc) => {
+            pc.prepare(&map, ctx.seed);
+            let (v, r) = ctx
+                .validator
+                .validate_with(&candidates, &map, ctx.seed, &mut |g| pc.verdict(g));
+            (v, r, pc.stats())
+        }
+        None => {
+            let (v, r) = ctx.validator.validate(&candidates, &map, ctx.seed);
+            (v, r, PlanCheckStats::default())
+        }
+    };
     let t2 = Instant::now();
     Ok(SelectionResult {
         candidates,
         valid,
         rejections,
         detect_stats,
+        flank,
+        plan_check,
         detect_ms: (t1 - t0).as_secs_f64() * 1e3,
         validate_ms: (t2 - t1).as_secs_f64() * 1e3,
     })

@@ -80,6 +80,8 @@ pub struct Rejections {
     pub collision: u32,
     /// Not tried (budget or `max_tried` reached).
     pub untried: u32,
+    /// Passed IK, limits and collisions but refused by the last check (the motion planner).
+    pub refused: u32,
     /// Of the collisions: self-collisions.
     pub self_collision: u32,
     /// Of the collisions with the map: how often each link was the one too close.
@@ -152,6 +154,38 @@ impl core::fmt::Debug for GraspValidator<'_> {
             .field("tip", &self.tip)
             .field("params", &self.params)
             .finish_non_exhaustive()
+    }
+}
+
+/// The last check's answer on a grasp that passed validation.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Offer it.
+    Accept,
+    /// Drop it.
+    Refuse,
+    /// Drop it and validate no more (the check's budget is spent).
+    Stop,
+}
+
+/// Why one candidate pose failed validation.
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Failure {
+    Ik,
+    Limits,
+    SelfCollision,
+    /// The link that came too close to the map.
+    Map(String),
+}
+
+/// `c` turned half a turn about its approach: closing and hand axis reversed, contacts
+/// swapped (the same grasp of a symmetric parallel gripper, the wrist on the other side).
+pub fn flipped(c: &Candidate) -> Candidate {
+    Candidate {
+        closing: -c.closing,
+        hand_axis: -c.hand_axis,
+        contacts: [c.contacts[1], c.contacts[0]],
+        ..c.clone()
     }
 }
 
@@ -241,41 +275,80 @@ impl<'r> GraspValidator<'r> {
         }
     }
 
-    fn collision_free(&self, q: &[f64], map: &[Point3<f64>], rej: &mut Rejections) -> bool {
+    /// Why a configuration collides, if it does.
+    fn collision(&self, q: &[f64], map: &[Point3<f64>]) -> Option<Failure> {
         if self
             .collision
             .in_self_collision(self.robot, q)
             .unwrap_or(true)
         {
-            rej.self_collision += 1;
-            return false;
+            return Some(Failure::SelfCollision);
         }
         if map.is_empty() {
-            return true;
+            return None;
         }
         match self.collision.distance_to_points(self.robot, q, map) {
-            Ok(d) => {
-                let hit = d
-                    .iter()
-                    .filter(|l| !self.finger_link_ids.contains(&l.link))
-                    .find(|l| {
-                        let clearance = if self.params.palm_links.contains(&l.link_name) {
-                            self.params.palm_clearance
-                        } else {
-                            self.params.map_clearance
-                        };
-                        l.colliding || l.distance_m < clearance
-                    });
-                if let Some(l) = hit {
-                    *rej.map_collision_links
-                        .entry(l.link_name.clone())
-                        .or_insert(0) += 1;
-                    return false;
-                }
-                true
-            }
-            Err(_) => false,
+            Ok(d) => d
+                .iter()
+                .filter(|l| !self.finger_link_ids.contains(&l.link))
+                .find(|l| {
+                    let clearance = if self.params.palm_links.contains(&l.link_name) {
+                        self.params.palm_clearance
+                    } else {
+                        self.params.map_clearance
+                    };
+                    l.colliding || l.distance_m < clearance
+                })
+                .map(|l| Failure::Map(l.link_name.clone())),
+            Err(_) => Some(Failure::SelfCollision),
         }
+    }
+
+    /// IK, limits and collisions of one candidate (TCP pose from [`tcp_pose`]).
+    fn check_one(
+        &mut self,
+        c: &Candidate,
+        map: &[Point3<f64>],
+        seed: &[f64],
+    ) -> Result<ValidGrasp, Failure> {
+        let grasp = tcp_pose(c, &self.hand);
+        let pregrasp = Isometry3::from_parts(
+            Translation3::from(
+                grasp.translation.vector - c.approach * self.params.pregrasp_distance,
+            ),
+            grasp.rotation,
+        );
+        let pre = self.ik.solve(&pregrasp, seed).map_err(|_| Failure::Ik)?;
+        if !pre.stats.converged {
+            return Err(Failure::Ik);
+        }
+        let at = self.ik.solve(&grasp, &pre.q).map_err(|_| Failure::Ik)?;
+        if !at.stats.converged {
+            return Err(Failure::Ik);
+        }
+        let (mut q_pre, mut q_at) = (pre.q, at.q);
+        self.open_fingers(&mut q_pre, c.width);
+        self.open_fingers(&mut q_at, c.width);
+        if !self.robot.within_limits(&q_pre).unwrap_or(false)
+            || !self.robot.within_limits(&q_at).unwrap_or(false)
+        {
+            return Err(Failure::Limits);
+        }
+        if let Some(f) = self
+            .collision(&q_pre, map)
+            .or_else(|| self.collision(&q_at, map))
+        {
+            return Err(f);
+        }
+        let terms = self.score(c, &q_at);
+        Ok(ValidGrasp {
+            candidate: c.clone(),
+            base_from_grasp: grasp,
+            base_from_pregrasp: pregrasp,
+            q_grasp: q_at,
+            q_pregrasp: q_pre,
+            terms,
+        })
     }
 
     /// Validates `candidates` (robot base frame, best `Q_GPD` first) against the map points
@@ -286,6 +359,19 @@ impl<'r> GraspValidator<'r> {
         candidates: &[Candidate],
         map: &[Point3<f64>],
         seed: &[f64],
+    ) -> (Vec<ValidGrasp>, Rejections) {
+        self.validate_with(candidates, map, seed, &mut |_| Verdict::Accept)
+    }
+
+    /// [`GraspValidator::validate`] with a last check of each grasp that passed (e.g. the
+    /// motion planner's, [`crate::plan_check`]): `Refuse` drops it (counted in
+    /// `rejections.refused`), `Stop` drops it and ends the validation (the rest untried).
+    pub fn validate_with(
+        &mut self,
+        candidates: &[Candidate],
+        map: &[Point3<f64>],
+        seed: &[f64],
+        last: &mut dyn FnMut(&ValidGrasp) -> Verdict,
     ) -> (Vec<ValidGrasp>, Rejections) {
         let started = Instant::now();
         let budget = Duration::from_millis(self.params.budget_ms);
@@ -305,53 +391,49 @@ impl<'r> GraspValidator<'r> {
                 rej.untried = (candidates.len() - i) as u32;
                 break;
             }
-            let grasp = tcp_pose(c, &self.hand);
-            let pregrasp = Isometry3::from_parts(
-                Translation3::from(
-                    grasp.translation.vector - c.approach * self.params.pregrasp_distance,
-                ),
-                grasp.rotation,
-            );
-            let Ok(pre) = self.ik.solve(&pregrasp, seed) else {
-                rej.ik += 1;
-                continue;
-            };
-            if !pre.stats.converged {
-                rej.ik += 1;
-                continue;
+            // A parallel gripper grasps the same way turned half a turn about the approach:
+            // the wrist (and the camera on it) is then on the other side. Both are tried;
+            // each one that passes is offered (the ranking and the planner pick).
+            let mut first_failure = None;
+            let mut passed = false;
+            let mut stop = false;
+            for variant in [c.clone(), flipped(c)] {
+                match self.check_one(&variant, &map, seed) {
+                    Ok(g) => {
+                        passed = true;
+                        match last(&g) {
+                            Verdict::Accept => valid.push(g),
+                            Verdict::Refuse => rej.refused += 1,
+                            Verdict::Stop => {
+                                stop = true;
+                                break;
+                            }
+                        }
+                    }
+                    Err(why) => {
+                        first_failure.get_or_insert(why);
+                    }
+                }
             }
-            let Ok(at) = self.ik.solve(&grasp, &pre.q) else {
-                rej.ik += 1;
-                continue;
-            };
-            if !at.stats.converged {
-                rej.ik += 1;
-                continue;
+            if stop {
+                rej.untried = (candidates.len() - i) as u32;
+                break;
             }
-            let (mut q_pre, mut q_at) = (pre.q, at.q);
-            self.open_fingers(&mut q_pre, c.width);
-            self.open_fingers(&mut q_at, c.width);
-            if !self.robot.within_limits(&q_pre).unwrap_or(false)
-                || !self.robot.within_limits(&q_at).unwrap_or(false)
-            {
-                rej.limits += 1;
-                continue;
+            if !passed {
+                match first_failure {
+                    Some(Failure::Ik) => rej.ik += 1,
+                    Some(Failure::Limits) => rej.limits += 1,
+                    Some(Failure::SelfCollision) => {
+                        rej.collision += 1;
+                        rej.self_collision += 1;
+                    }
+                    Some(Failure::Map(link)) => {
+                        rej.collision += 1;
+                        *rej.map_collision_links.entry(link).or_insert(0) += 1;
+                    }
+                    None => {}
+                }
             }
-            if !self.collision_free(&q_pre, &map, &mut rej)
-                || !self.collision_free(&q_at, &map, &mut rej)
-            {
-                rej.collision += 1;
-                continue;
-            }
-            let terms = self.score(c, &q_at);
-            valid.push(ValidGrasp {
-                candidate: c.clone(),
-                base_from_grasp: grasp,
-                base_from_pregrasp: pregrasp,
-                q_grasp: q_at,
-                q_pregrasp: q_pre,
-                terms,
-            });
         }
         valid.sort_by(|a, b| b.terms.q_grasp.total_cmp(&a.terms.q_grasp));
         (valid, rej)

@@ -205,3 +205,97 @@ fn scene_points_block_hands_and_foreign_objects_are_not_enclosed() {
         with_table[0].q_gpd
     );
 }
+
+/// Penetration-free for the pre-shaped hand: its fingers' inner faces at `width / 2 +
+/// margin` from the closing centre (where the motion planner opens them), not at the full
+/// aperture.
+fn collides_preshaped(
+    c: &Candidate,
+    hand: &HandGeometry,
+    margin: f64,
+    points: &[Point3<f64>],
+) -> Option<Point3<f64>> {
+    let inner = c.width / 2.0 + margin;
+    points.iter().copied().find(|p| {
+        let d = p - c.base;
+        let (x, y, z) = (d.dot(&c.approach), d.dot(&c.closing), d.dot(&c.hand_axis));
+        let finger = (0.0..=hand.hand_depth).contains(&x)
+            && (y.abs() >= inner && y.abs() <= inner + hand.finger_width)
+            && z.abs() <= hand.hand_height / 2.0;
+        let palm = (-hand.palm_depth..0.0).contains(&x)
+            && y.abs() <= hand.palm_width / 2.0
+            && z.abs() <= hand.palm_height / 2.0;
+        finger || palm
+    })
+}
+
+#[test]
+fn a_preshaped_hand_grasps_a_thin_rope_beside_a_box_that_the_open_hand_cannot() {
+    // A rope of 8 mm radius lying along x on the floor (its upper three quarters seen, the
+    // floor around it, none under it) beside a 4 cm high box 3.5 cm from its axis: the fully
+    // open hand (fingers 5 cm out) encloses the box too, the pre-shaped one does not.
+    let r = 0.008;
+    let mut rope = Vec::new();
+    for i in 0..=60 {
+        let x = -0.06 + i as f64 * 0.002;
+        for k in 0..32 {
+            let a = std::f64::consts::TAU * k as f64 / 32.0;
+            let (y, z) = (r * a.cos(), r + r * a.sin());
+            if z > 0.25 * r {
+                rope.push(Point3::new(x, y, z));
+            }
+        }
+    }
+    let floor: Vec<Point3<f64>> = (-40..=40)
+        .flat_map(|i| (-40..=40).map(move |j| Point3::new(i as f64 * 0.003, j as f64 * 0.003, 0.0)))
+        .filter(|p| p.y.abs() > r && p.y < 0.035)
+        .collect();
+    let mut scene = floor.clone();
+    for i in -40..=40 {
+        for k in 0..=20 {
+            let (x, z) = (i as f64 * 0.003, k as f64 * 0.002);
+            scene.push(Point3::new(x, 0.035, z));
+            scene.push(Point3::new(x, 0.035 + 0.002 * (k % 10) as f64, 0.04));
+        }
+    }
+    let hand = HandGeometry::default();
+    let scorer = GeometricScorer {
+        friction_cone_deg: 20.0,
+        min_viable: 6,
+    };
+    let view = Point3::new(0.0, 0.0, 1.0);
+    let open = DetectParams {
+        num_samples: 300,
+        ..DetectParams::default()
+    };
+    let preshaped = DetectParams {
+        preshape_margin: 0.01,
+        ..open.clone()
+    };
+    let (a, sa) = detect(&rope, &scene, &view, &hand, &open, &scorer).unwrap();
+    let (b, sb) = detect(&rope, &scene, &view, &hand, &preshaped, &scorer).unwrap();
+    assert!(
+        b.len() >= 10 && a.is_empty(),
+        "pre-shaped {} candidates ({sb:?}), fully open {} ({sa:?})",
+        b.len(),
+        a.len()
+    );
+    let mut all = rope.clone();
+    all.extend_from_slice(&scene);
+    for c in &b {
+        assert!(
+            collides_preshaped(c, &hand, preshaped.preshape_margin, &all).is_none(),
+            "{c:?}"
+        );
+        assert!(
+            (c.width - 2.0 * r).abs() < 0.005,
+            "across the rope: {}",
+            c.width
+        );
+        assert!(c.approach.z < -0.8, "from above: {:?}", c.approach);
+    }
+    // The fully open hand's candidates are penetration-free with its own fingers.
+    for c in &a {
+        assert!(collides(c, &hand, &all).is_none(), "{c:?}");
+    }
+}

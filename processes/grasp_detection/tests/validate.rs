@@ -94,3 +94,100 @@ fn grasps_on_a_can_are_reachable_collision_free_and_ranked() {
         "ranked best first"
     );
 }
+
+/// The plan check drops exactly the grasps the motion planner cannot plan: a plate over the
+/// can, which the validator is not shown, blocks every approach from above.
+#[test]
+fn the_plan_check_drops_grasps_whose_approach_the_planner_refuses() {
+    use grasp_detection::plan_check::{PlanCheck, PlanCheckParams};
+    use grasp_detection::validate::Verdict;
+    let (robot, cfg) = load_robot_config(&robot_config(), &[]).unwrap();
+    let can = cylinder(Point3::new(0.55, 0.05, 0.0), 0.035, 0.16, 6000);
+    let floor = ground(0.55, 0.05, 0.0, 0.3, 0.006);
+    let hand = HandGeometry::default();
+    let params = DetectParams::default();
+    let scorer = GeometricScorer {
+        friction_cone_deg: params.friction_cone_deg,
+        min_viable: params.min_viable,
+    };
+    let view = Point3::new(0.3, 0.0, 0.8);
+    let (cands, _) = detect(&can, &floor, &view, &hand, &params, &scorer).unwrap();
+    let srdf = cfg
+        .srdf
+        .as_ref()
+        .map(|s| robot_config().parent().unwrap().join(s));
+    let mut v = GraspValidator::new(
+        &robot,
+        ValidatorSetup {
+            tip: &cfg.tcp.parent_link,
+            tip_from_tcp: cfg.tcp.isometry(),
+            srdf: srdf.as_deref(),
+            ik: cfg.ik.options(),
+            hand,
+            params: ValidationParams {
+                budget_ms: 60_000,
+                max_valid: 40,
+                ..ValidationParams::default()
+            },
+            weights: RankingWeights::default(),
+        },
+    )
+    .unwrap();
+    let home = cfg.home_configuration(&robot).unwrap();
+    let mut map = can.clone();
+    map.extend_from_slice(&floor);
+    let planner_config =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/motion_planner.toml");
+    let mut pc = PlanCheck::new(&PlanCheckParams {
+        planner_config,
+        budget_ms: 60_000,
+        ..PlanCheckParams::default()
+    })
+    .unwrap()
+    .expect("a planner config is set");
+
+    pc.prepare(&map, &home);
+    let (free, rej) = v.validate_with(&cands, &map, &home, &mut |g| pc.verdict(g));
+    assert!(free.len() >= 10, "{rej:?} {:?}", pc.stats());
+
+    // A plate 6 cm over the can's top (0.16 m), 30 cm across: below the pre-grasps of the
+    // grasps from above (10 cm back along the approach).
+    let plate_z = 0.22;
+    let mut blocked = map.clone();
+    for i in -50..=50 {
+        for j in -50..=50 {
+            blocked.push(Point3::new(
+                0.55 + i as f64 * 0.003,
+                0.05 + j as f64 * 0.003,
+                plate_z,
+            ));
+        }
+    }
+    pc.prepare(&blocked, &home);
+    let (kept, rej) = v.validate_with(&cands, &map, &home, &mut |g| pc.verdict(g));
+    let stats = pc.stats();
+    assert!(
+        stats.refused > 0 && rej.refused as usize == stats.refused,
+        "{stats:?} {rej:?}"
+    );
+    assert!(kept.len() < free.len(), "{} of {}", kept.len(), free.len());
+    for g in &kept {
+        // Nothing kept comes down through the plate.
+        let (a, b) = (
+            g.base_from_pregrasp.translation.vector,
+            g.base_from_grasp.translation.vector,
+        );
+        assert!(
+            a.z < plate_z - 0.02 && b.z < plate_z - 0.02,
+            "approach {a:?} -> {b:?} crosses the plate"
+        );
+    }
+    // Without the check, the validator alone keeps the grasps from above.
+    let (unchecked, _) = v.validate_with(&cands, &map, &home, &mut |_| Verdict::Accept);
+    assert!(
+        unchecked
+            .iter()
+            .any(|g| g.base_from_pregrasp.translation.vector.z > plate_z),
+        "the test needs grasps from above"
+    );
+}

@@ -143,7 +143,8 @@ enum Cmd {
         /// Longest wait for each stage (exploration, detection, execution), s.
         #[arg(long, default_value_t = 180)]
         stage_timeout: u64,
-        /// Keep the run's temporary configs and pipeline log.
+        /// Keep the run's temporary configs, pipeline log and grasp detection's selection
+        /// dumps (`selections/`, replayed by `grasp_detection select --input`).
         #[arg(long)]
         keep: bool,
         /// Seconds between the pipeline coming up and interaction 1 (the map integrates the

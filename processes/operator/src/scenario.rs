@@ -82,7 +82,8 @@ pub struct Settings {
     pub aoi_radius_m: f64,
     /// Longest wait for each stage, s.
     pub stage_timeout_s: u64,
-    /// Keep the temporary folder (configs, pipeline log) afterwards.
+    /// Keep the temporary folder (configs, pipeline log, grasp detection's selection dumps
+    /// in `selections/`) afterwards.
     pub keep: bool,
     /// Time between the pipeline coming up and interaction 1, s: the map integrates the
     /// home view meanwhile, as while an operator looks at the scene before marking the area.
@@ -477,7 +478,20 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
         scene: scene_path,
         recordings: &s.recordings,
         keep: s.keep,
-        patch: &|_| Ok(()),
+        // A kept run also keeps what grasp detection received for each selection, for
+        // `grasp_detection select --input` (see its `dump` module).
+        patch: &|cfg: &Path| {
+            if !s.keep {
+                return Ok(());
+            }
+            let dumps = cfg.parent().unwrap_or(cfg).join("selections");
+            patch_toml(&cfg.join("grasp_detection.toml"), |t| {
+                section(t, "process").insert(
+                    "dump_dir".into(),
+                    toml::Value::String(dumps.display().to_string()),
+                );
+            })
+        },
     })?;
     let (cfg, addr) = (inst.cfg.clone(), inst.addr);
     let recordings = inst.recordings.clone();
