@@ -12,7 +12,8 @@
 //!    most `contact_tolerance_m` (a finger that stops short holds nothing) and at least
 //!    `-max_penetration_m` (a finger that ended deep inside the object closed on something
 //!    else than its surface; the planner squeezes by `close_squeeze_m`, a few mm).
-//! 3. **Antipodal**: at each finger's contact (the face point deepest in the object) the
+//! 3. **Antipodal**: at each finger's contact (the face point deepest in the object, backed
+//!    off along the finger's closing travel to where it first touched the surface) the
 //!    object's outward surface normal makes at most `friction_cone_deg` with the direction
 //!    from the object to that finger; the two fingers push along opposite directions. With
 //!    Coulomb friction `mu >= tan(cone)` such a grasp holds the object against any small
@@ -324,7 +325,25 @@ impl<'r> GraspJudge<'r> {
             // The direction from the object to this finger: the finger's closing axis
             // reversed (the face pushes along -sign * y).
             let to_finger = pose.rotation * (Vector3::y() * sign);
-            let n = self.normal(target, &best_pt);
+            // The drives model no contact, so a squeezing finger ends inside the object; the
+            // contact is where its face first touched the surface: backed off along its
+            // closing travel to the surface (inside a thin wall, the deepest point's nearest
+            // surface is the wall's far side, whose normal would point the wrong way).
+            let touch = if best < 0.0 {
+                let (mut lo, mut hi) = (0.0, -best + p.max_penetration_m);
+                for _ in 0..30 {
+                    let mid = 0.5 * (lo + hi);
+                    if self.distance_to(target, &(best_pt + to_finger * mid)) < 0.0 {
+                        lo = mid;
+                    } else {
+                        hi = mid;
+                    }
+                }
+                best_pt + to_finger * hi
+            } else {
+                best_pt
+            };
+            let n = self.normal(target, &touch);
             let angle = n.dot(&to_finger).clamp(-1.0, 1.0).acos().to_degrees();
             v.normal_angle_deg[k] = Some(angle);
             if angle > p.friction_cone_deg {
@@ -492,6 +511,44 @@ mod tests {
         }
         assert!(v.lift_m.unwrap() > 0.06);
         assert!(v.other_objects.is_empty());
+    }
+
+    /// A squeezing finger that ends past the middle of a thin wall (a pipe's, here a 6 mm
+    /// plate) touched its near side: the contact normal is that side's, not the far one's.
+    #[test]
+    fn a_finger_deep_in_a_thin_wall_touched_its_near_side() {
+        let (robot, home) = robot();
+        let closed = with_fingers(&robot, &home, 0.025);
+        let poses = robot.forward_kinematics(&closed).unwrap();
+        let left = poses[robot.link_index("finger_left_link").unwrap()];
+        let face = left * Point3::new(0.0, 0.0, 0.03);
+        let to_finger = left.rotation * Vector3::y();
+        let (thickness, depth) = (0.006, 0.004);
+        let c = face - to_finger * (thickness / 2.0 - depth);
+        let hand = poses[robot.link_index("gripper_base_link").unwrap()].rotation;
+        let (roll, pitch, yaw) = hand.euler_angles();
+        let scene = parse(&format!(
+            "[scene]\nname = \"t\"\n\
+             [[objects]]\nname = \"block\"\nshape = \"box\"\nsize_m = [0.04, {thickness}, 0.1]\n\
+             pose = {{ position_m = [{}, {}, {}], rpy_deg = [{}, {}, {}] }}\n",
+            c.x,
+            c.y,
+            c.z,
+            roll.to_degrees(),
+            pitch.to_degrees(),
+            yaw.to_degrees()
+        ));
+        let judge = GraspJudge::new(&robot, &scene, JudgeParams::default()).unwrap();
+        let v = judge.judge(
+            judge.label_of("block").unwrap(),
+            &[with_fingers(&robot, &home, 0.04), closed.clone(), closed],
+        );
+        // The deepest face point is 2 mm from the far side and 4 mm from the near one.
+        assert!(
+            (v.face_distance_m[0].unwrap() + 0.002).abs() < 1e-4,
+            "{v:?}"
+        );
+        assert!(v.normal_angle_deg[0].unwrap() < 1.0, "{v:?}");
     }
 
     #[test]
