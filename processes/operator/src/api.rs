@@ -252,6 +252,20 @@ pub struct StatusReport {
     pub aoi_radius: [f64; 3],
     /// Latest depth frame: width, height, stamp (0: none yet).
     pub depth: [u64; 3],
+    /// In simulation, the ground truth's verdict on the last executed grasp (null: none
+    /// judged since the last area, selection or reset, or no simulator).
+    pub grasp_verdict: Option<GraspVerdictJson>,
+}
+
+/// See [`StatusReport::grasp_verdict`].
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct GraspVerdictJson {
+    /// The grasp held the object (`operator::truth`'s criterion).
+    pub success: bool,
+    /// The object the grasp was for (nearest to its TCP).
+    pub object: String,
+    /// What failed.
+    pub failures: Vec<String>,
 }
 
 /// Depth image frame for the WebSocket: magic `DPT1`, u32 width, u32 height, f32 metres per

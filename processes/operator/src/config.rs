@@ -30,6 +30,27 @@ pub struct OperatorConfig {
     pub execution: ExecutionSection,
     /// `[map]`: fusion's mesh service.
     pub map: MapSection,
+    /// `[simulation]`: judging executed grasps against the simulator's ground truth.
+    pub simulation: SimulationSection,
+}
+
+/// `[simulation]`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimulationSection {
+    /// Camera ingest's config (relative to the working directory): when it exists and its
+    /// source is the simulated camera, every executed grasp is judged against its scene's
+    /// ground truth (`operator::truth`) and the verdict is reported in the status as
+    /// `grasp_verdict`; otherwise (a real camera) there is no verdict.
+    pub camera_config: PathBuf,
+}
+
+impl Default for SimulationSection {
+    fn default() -> Self {
+        Self {
+            camera_config: PathBuf::from("config/camera_ingest.toml"),
+        }
+    }
 }
 
 /// `[server]`.

@@ -494,6 +494,25 @@ fn print_outcome(o: &scenario::Outcome) {
         }
     }
     println!("recorded: {}", o.recordings);
+    if let Some(r) = &o.recording {
+        println!(
+            "foxglove: {} ({} map clouds, {} segment scenes, {} grasp scenes, {} chosen grasp) in {}{}",
+            if r.foxglove_ok {
+                "map, segments and grasp visible"
+            } else {
+                "INCOMPLETE"
+            },
+            r.map_clouds,
+            r.segment_scenes,
+            r.grasp_scenes,
+            r.chosen_grasps,
+            r.files.join(", "),
+            r.error
+                .as_ref()
+                .map(|e| format!(" ({e})"))
+                .unwrap_or_default()
+        );
+    }
 }
 
 // ---- command line client -------------------------------------------------------------------
@@ -620,24 +639,68 @@ fn iso(p: &shared_types::Pose) -> Isometry3<f64> {
 /// Starts planning and executing candidate `rank` of `segment_id` from the latest
 /// candidates; a candidate that is gone or a planner that cannot be reached fails the
 /// execution.
+/// Starts the grasp of candidate `rank`; returns its TCP position at the grasp (robot base
+/// frame) when it started.
 fn start_grasp(
     executor: &mut planner::PlannerExecutor,
     procedure: &mut Procedure,
     candidates: Option<&GraspCandidates>,
     segment_id: u32,
     rank: u32,
-) {
+) -> Option<nalgebra::Point3<f64>> {
     let c = candidates
         .filter(|c| c.segment_id == segment_id)
         .and_then(|c| c.ranked().get(rank as usize).copied());
     let started = match c {
         Some(c) => executor
             .start(MotionGoal::Grasp(Box::new(c)))
+            .map(|()| nalgebra::Point3::from(c.base_from_grasp.translation_m))
             .map_err(|e| e.to_string()),
         None => Err(format!("candidate {rank} is gone")),
     };
-    if let Err(e) = started {
-        procedure.event(Event::ExecutionFailed(e));
+    match started {
+        Ok(tcp) => Some(tcp),
+        Err(e) => {
+            procedure.event(Event::ExecutionFailed(e));
+            None
+        }
+    }
+}
+
+/// In simulation: the joint states of the running grasp execution and the verdict of the
+/// simulator's ground truth on it (`operator::truth`), for the status.
+struct SimJudge<'r> {
+    judge: operator::truth::GraspJudge<'r>,
+    /// Joint positions measured since the grasp started (robot order).
+    samples: Vec<Vec<f64>>,
+    /// The executed candidate's TCP at the grasp, base frame.
+    tcp: Option<nalgebra::Point3<f64>>,
+    verdict: Option<operator::api::GraspVerdictJson>,
+}
+
+impl SimJudge<'_> {
+    /// The samples of at most ten minutes at 250 Hz.
+    const MAX_SAMPLES: usize = 150_000;
+
+    fn started(&mut self, tcp: Option<nalgebra::Point3<f64>>) {
+        self.samples.clear();
+        self.tcp = tcp;
+        self.verdict = None;
+    }
+
+    fn judge(&mut self) {
+        let Some(tcp) = self.tcp else { return };
+        let Some(label) = self.judge.object_at(&tcp) else {
+            return;
+        };
+        let v = self.judge.judge(label, &self.samples);
+        let object = self.judge.name(label).to_string();
+        tracing::info!(success = v.success, %object, failures = ?v.failures, "simulated grasp judged");
+        self.verdict = Some(operator::api::GraspVerdictJson {
+            success: v.success,
+            object,
+            failures: v.failures,
+        });
     }
 }
 
@@ -743,6 +806,31 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
     let mut procedure = Procedure::new(config.aoi.limits());
     let mut segments: Vec<SegmentInfo> = Vec::new();
     let mut candidates: Option<Box<GraspCandidates>> = None;
+    // In simulation, executed grasps are judged against the scene camera ingest renders.
+    let sim_scene = match operator::truth::simulated_scene(&config.simulation.camera_config) {
+        Ok(s) => s,
+        Err(e) => {
+            tracing::warn!(%e, "no grasp verdicts: the simulated scene cannot be read");
+            None
+        }
+    };
+    let mut sim_judge = sim_scene.as_ref().and_then(|scene| {
+        match operator::truth::GraspJudge::new(&robot, scene, Default::default()) {
+            Ok(judge) => {
+                tracing::info!(scene = %scene.name, "executed grasps are judged against the simulated scene");
+                Some(SimJudge {
+                    judge,
+                    samples: Vec::new(),
+                    tcp: None,
+                    verdict: None,
+                })
+            }
+            Err(e) => {
+                tracing::warn!(%e, "no grasp verdicts");
+                None
+            }
+        }
+    });
     let mut grid: Option<AreaGrid> = None;
     let mut exploration: Option<Exploration> = None;
     let mut next_command_id = 1u64;
@@ -781,6 +869,18 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
             let mut events: Vec<Event> = Vec::new();
             if let Some(s) = joints_sub.receive_latest()? {
                 q_measured |= robot_view::update_from_joint_state(&robot, s.payload(), &mut q) > 0;
+                if let Some(j) = sim_judge.as_mut()
+                    && procedure.phase() == Phase::Executing
+                    && j.samples.len() < SimJudge::MAX_SAMPLES
+                {
+                    j.samples.push(q.clone());
+                }
+            }
+            // A verdict belongs to the grasp just executed: gone with the next command.
+            if let Some(j) = sim_judge.as_mut()
+                && !matches!(procedure.phase(), Phase::Executing | Phase::Done)
+            {
+                j.verdict = None;
             }
             if let Some(s) = segments_sub.receive_latest()? {
                 segments = s.payload().entries().to_vec();
@@ -925,13 +1025,16 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
                                     exploration = None;
                                 }
                                 Effect::StartExecution { segment_id, rank } => {
-                                    start_grasp(
+                                    let tcp = start_grasp(
                                         &mut executor,
                                         &mut procedure,
                                         candidates.as_deref(),
                                         segment_id,
                                         rank,
                                     );
+                                    if let Some(j) = sim_judge.as_mut() {
+                                        j.started(tcp);
+                                    }
                                 }
                             }
                         }
@@ -988,6 +1091,9 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
                     MotionStatus::Succeeded => {
                         executor.stop();
                         procedure.event(Event::ExecutionFinished);
+                        if let Some(j) = sim_judge.as_mut() {
+                            j.judge();
+                        }
                     }
                     MotionStatus::Refused(why) => {
                         executor.stop();
@@ -996,13 +1102,16 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
                             procedure.plan_refused(&why, config.execution.max_plan_attempts)
                         {
                             tracing::info!(segment_id, rank, "falling back to the next candidate");
-                            start_grasp(
+                            let tcp = start_grasp(
                                 &mut executor,
                                 &mut procedure,
                                 candidates.as_deref(),
                                 segment_id,
                                 rank,
                             );
+                            if let Some(j) = sim_judge.as_mut() {
+                                j.started(tcp);
+                            }
                         }
                     }
                     MotionStatus::Failed(why) => {
@@ -1139,6 +1248,7 @@ fn run(config: &OperatorConfig) -> anyhow::Result<()> {
                         config.aoi.max_radius_m,
                     ],
                     depth: depth_info,
+                    grasp_verdict: sim_judge.as_ref().and_then(|j| j.verdict.clone()),
                 };
                 match serde_json::to_string(&report) {
                     Ok(json) => shared.set_status(json),

@@ -59,6 +59,31 @@ pub struct Outcome {
     pub verdict: Option<Verdict>,
     /// The MCAP recording of the run (folder).
     pub recordings: String,
+    /// The run's pipeline name (its recordings are `<recordings>/<pipeline>_*.mcap`).
+    pub pipeline: String,
+    /// What Foxglove will show of the run's recording (checked after the pipeline stopped).
+    pub recording: Option<RecordingCheck>,
+}
+
+/// The Foxglove channels of a run's recording, counted by `recorder info --json` once the
+/// recorder has closed its files: the map (point clouds), the segments and the grasps
+/// (scene updates), the executed grasp.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct RecordingCheck {
+    /// The run's MCAP files.
+    pub files: Vec<String>,
+    /// `foxglove.PointCloud` messages of the map.
+    pub map_clouds: u64,
+    /// `foxglove.SceneUpdate` messages of the segment table.
+    pub segment_scenes: u64,
+    /// `foxglove.SceneUpdate` messages of the ranked grasps.
+    pub grasp_scenes: u64,
+    /// `foxglove.SceneUpdate` messages of the executed grasp.
+    pub chosen_grasps: u64,
+    /// The map, the segments and (when a grasp was executed) the chosen grasp are there.
+    pub foxglove_ok: bool,
+    /// Why the check could not be made, if it could not.
+    pub error: Option<String>,
 }
 
 /// See [`Outcome::stage_ms`].
@@ -448,6 +473,83 @@ pub(crate) fn wait_healthy(inst: &Instance, stage: Duration) -> anyhow::Result<(
 
 /// Runs one scenario (see the module docs).
 pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outcome> {
+    // The pipeline (and with it the recorder, which then closes its files) has stopped when
+    // `run_pipeline` returns.
+    let mut outcome = run_pipeline(scene_path, target, s)?;
+    let executed = outcome.stage_ms.execute.is_some();
+    outcome.recording = Some(check_recording(
+        Path::new(&outcome.recordings),
+        &outcome.pipeline,
+        executed,
+    ));
+    Ok(outcome)
+}
+
+/// [`RecordingCheck`] of the files `<dir>/<pipeline>_*.mcap`.
+fn check_recording(dir: &Path, pipeline: &str, executed: bool) -> RecordingCheck {
+    let mut c = RecordingCheck::default();
+    let recorder = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(|d| d.join("recorder")));
+    let Some(recorder) = recorder.filter(|r| r.is_file()) else {
+        c.error = Some("no recorder binary beside this one".into());
+        return c;
+    };
+    let prefix = format!("{pipeline}_");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|rd| {
+            rd.filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.extension().is_some_and(|x| x == "mcap")
+                        && p.file_name()
+                            .and_then(|n| n.to_str())
+                            .is_some_and(|n| n.starts_with(&prefix))
+                })
+                .collect()
+        })
+        .unwrap_or_default();
+    files.sort();
+    for f in &files {
+        c.files.push(f.display().to_string());
+        let out = Command::new(&recorder)
+            .arg("info")
+            .arg("--json")
+            .arg(f)
+            .output();
+        let info: serde_json::Value = match out {
+            Ok(o) if o.status.success() => {
+                serde_json::from_slice(&o.stdout).unwrap_or(serde_json::Value::Null)
+            }
+            Ok(o) => {
+                c.error = Some(format!(
+                    "recorder info {}: {}",
+                    f.display(),
+                    String::from_utf8_lossy(&o.stderr).trim()
+                ));
+                continue;
+            }
+            Err(e) => {
+                c.error = Some(format!("running {}: {e}", recorder.display()));
+                continue;
+            }
+        };
+        let count = |topic: &str| info["per_topic_counts"][topic].as_u64().unwrap_or(0);
+        c.map_clouds += count("/map_blocks/points");
+        c.segment_scenes += count("/segments/scene");
+        c.grasp_scenes += count("/grasp_candidates/scene");
+        c.chosen_grasps += count("/grasp_candidates/chosen");
+    }
+    if files.is_empty() {
+        c.error = Some(format!("no {prefix}*.mcap in {}", dir.display()));
+    }
+    c.foxglove_ok = c.map_clouds > 0
+        && c.segment_scenes > 0
+        && (!executed || (c.grasp_scenes > 0 && c.chosen_grasps > 0));
+    c
+}
+
+/// The scenario on a pipeline of its own, stopped when this returns.
+fn run_pipeline(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outcome> {
     // Ctrl-C or SIGTERM ends the waits below; the pipeline is stopped on the way out.
     transport::install_signal_handling();
     let scene = Scene::load(scene_path)
@@ -508,6 +610,8 @@ pub fn run(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result<Outc
         detail: String::new(),
         verdict: None,
         recordings: recordings.display().to_string(),
+        pipeline: format!("scenario-{}", inst.tag),
+        recording: None,
     };
     wait_healthy(&inst, stage)?;
 

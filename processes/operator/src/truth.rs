@@ -118,6 +118,7 @@ pub struct GraspJudge<'r> {
     robot: &'r Robot,
     solids: Vec<Solid>,
     names: Vec<String>,
+    supports: Vec<u16>,
     mesh_labels: Vec<u16>,
     params: JudgeParams,
     finger_q: usize,
@@ -132,6 +133,27 @@ impl std::fmt::Debug for GraspJudge<'_> {
             .field("params", &self.params)
             .finish()
     }
+}
+
+/// The scene camera ingest renders, when `camera_config` (its config file) exists and its
+/// source is the simulated camera: the ground truth an executed grasp is judged against in
+/// simulation. `Ok(None)`: no simulator (a real camera, or no such file).
+pub fn simulated_scene(camera_config: &std::path::Path) -> Result<Option<Scene>, String> {
+    let text = match std::fs::read_to_string(camera_config) {
+        Ok(t) => t,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(format!("{}: {e}", camera_config.display())),
+    };
+    let config: camera_ingest::config::IngestConfig =
+        transport::config::parse_toml(&text, camera_config).map_err(|e| e.to_string())?;
+    if config.source != camera_ingest::config::SourceKind::Sim {
+        return Ok(None);
+    }
+    let dir = camera_config.parent().unwrap_or(std::path::Path::new("."));
+    let path = dir.join(&config.sim.scene);
+    Scene::load(&path)
+        .map(Some)
+        .map_err(|e| format!("the simulated scene {}: {e}", path.display()))
 }
 
 impl<'r> GraspJudge<'r> {
@@ -151,6 +173,12 @@ impl<'r> GraspJudge<'r> {
             }
         }
         let names = scene.instances.iter().map(|i| i.name.clone()).collect();
+        let supports = scene
+            .instances
+            .iter()
+            .filter(|i| i.support)
+            .map(|i| i.label)
+            .collect();
         let joint = robot
             .joints()
             .iter()
@@ -169,12 +197,24 @@ impl<'r> GraspJudge<'r> {
             robot,
             solids,
             names,
+            supports,
             mesh_labels,
             params,
             finger_q,
             finger_links,
             hand_link,
         })
+    }
+
+    /// The object (not a support) nearest to `p` (base frame), e.g. to the executed grasp's
+    /// TCP: the object the grasp was meant for.
+    pub fn object_at(&self, p: &Point3<f64>) -> Option<u16> {
+        self.solids
+            .iter()
+            .filter(|s| !self.supports.contains(&s.label))
+            .map(|s| (s.label, s.shape.signed_distance(&(s.object_from_base * p))))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map(|(l, _)| l)
     }
 
     /// The name of instance `label`.
@@ -511,6 +551,37 @@ mod tests {
         }
         assert!(v.lift_m.unwrap() > 0.06);
         assert!(v.other_objects.is_empty());
+    }
+
+    #[test]
+    fn the_simulated_scene_comes_from_camera_ingests_config_and_objects_are_found_by_position()
+    {
+        let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let shipped = simulated_scene(&repo.join("config/camera_ingest.toml"))
+            .unwrap()
+            .expect("the shipped camera is simulated");
+        assert!(shipped.instances.iter().any(|i| i.name == "pipe"));
+        assert!(simulated_scene(&repo.join("config/no-such-camera.toml")).unwrap().is_none());
+        let dir = std::env::temp_dir().join(format!("op-truth-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let files = dir.join("camera_ingest.toml");
+        std::fs::write(&files, "source = \"files\"\n[files]\ndir = \"x\"\n").unwrap();
+        assert!(simulated_scene(&files).unwrap().is_none(), "a real camera: no verdicts");
+        std::fs::write(&files, "[sim]\nscene = \"missing.toml\"\n").unwrap();
+        let e = simulated_scene(&files).unwrap_err();
+        assert!(e.contains("missing.toml"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+
+        let (robot, home) = robot();
+        let closed = with_fingers(&robot, &home, 0.025);
+        let scene = scene_around(&robot, &closed, 0.052, 0.0);
+        let judge = GraspJudge::new(&robot, &scene, JudgeParams::default()).unwrap();
+        let block = judge.label_of("block").unwrap();
+        let poses = robot.forward_kinematics(&closed).unwrap();
+        let finger = poses[robot.link_index("finger_left_link").unwrap()];
+        // Between the fingers: the block; the ground (a support) is never the object.
+        assert_eq!(judge.object_at(&(finger * Point3::new(0.0, 0.0, 0.03))), Some(block));
+        assert_eq!(judge.object_at(&Point3::new(0.5, 0.0, -0.6)), Some(block));
     }
 
     /// A squeezing finger that ends past the middle of a thin wall (a pipe's, here a 6 mm
