@@ -554,19 +554,25 @@ mod tests {
     }
 
     #[test]
-    fn the_simulated_scene_comes_from_camera_ingests_config_and_objects_are_found_by_position()
-    {
+    fn the_simulated_scene_comes_from_camera_ingests_config_and_objects_are_found_by_position() {
         let repo = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
         let shipped = simulated_scene(&repo.join("config/camera_ingest.toml"))
             .unwrap()
             .expect("the shipped camera is simulated");
         assert!(shipped.instances.iter().any(|i| i.name == "pipe"));
-        assert!(simulated_scene(&repo.join("config/no-such-camera.toml")).unwrap().is_none());
+        assert!(
+            simulated_scene(&repo.join("config/no-such-camera.toml"))
+                .unwrap()
+                .is_none()
+        );
         let dir = std::env::temp_dir().join(format!("op-truth-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let files = dir.join("camera_ingest.toml");
         std::fs::write(&files, "source = \"files\"\n[files]\ndir = \"x\"\n").unwrap();
-        assert!(simulated_scene(&files).unwrap().is_none(), "a real camera: no verdicts");
+        assert!(
+            simulated_scene(&files).unwrap().is_none(),
+            "a real camera: no verdicts"
+        );
         std::fs::write(&files, "[sim]\nscene = \"missing.toml\"\n").unwrap();
         let e = simulated_scene(&files).unwrap_err();
         assert!(e.contains("missing.toml"), "{e}");
@@ -580,7 +586,10 @@ mod tests {
         let poses = robot.forward_kinematics(&closed).unwrap();
         let finger = poses[robot.link_index("finger_left_link").unwrap()];
         // Between the fingers: the block; the ground (a support) is never the object.
-        assert_eq!(judge.object_at(&(finger * Point3::new(0.0, 0.0, 0.03))), Some(block));
+        assert_eq!(
+            judge.object_at(&(finger * Point3::new(0.0, 0.0, 0.03))),
+            Some(block)
+        );
         assert_eq!(judge.object_at(&Point3::new(0.5, 0.0, -0.6)), Some(block));
     }
 
