@@ -56,7 +56,8 @@ pub struct GraspCandidates {
     pub segment_id: u32,
     /// Number of valid entries in `candidates`, best first.
     pub candidate_count: u32,
-    /// Antipodal candidates found before validation.
+    /// Antipodal candidates found before validation (each is validated in both wrist turns
+    /// about its approach, so up to twice as many grasps can be valid).
     pub sampled: u32,
     /// Candidates dropped: no IK solution for grasp or pre-grasp.
     pub rejected_ik: u32,

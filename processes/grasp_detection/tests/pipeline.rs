@@ -244,7 +244,8 @@ fn selected_segment_gets_ranked_valid_grasps_on_the_object() {
         answer.rejected_collision,
         answer.rejected_limits
     );
-    assert!(answer.sampled as usize >= ranked.len());
+    // Each candidate is validated in both wrist turns about its approach.
+    assert!(2 * answer.sampled as usize >= ranked.len());
     assert_eq!(answer.header.frame_id.as_str(), "base_link");
 
     let cfg_path = repo().join("config/robots/rescue_arm.toml");
