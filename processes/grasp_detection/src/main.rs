@@ -108,6 +108,21 @@ fn main() -> ExitCode {
     }
 }
 
+/// One candidate for the tables: score, width, position, approach.
+fn candidate_row(c: &grasp_detection::candidates::Candidate) -> String {
+    format!(
+        "q_gpd {:.3}  width {:5.1} mm  at [{:+.3} {:+.3} {:+.3}]  approach [{:+.2} {:+.2} {:+.2}]",
+        c.q_gpd,
+        c.width * 1e3,
+        c.position.x,
+        c.position.y,
+        c.position.z,
+        c.approach.x,
+        c.approach.y,
+        c.approach.z
+    )
+}
+
 fn v3(v: &nalgebra::Vector3<f64>) -> [f64; 3] {
     [v.x, v.y, v.z]
 }
@@ -211,18 +226,7 @@ fn select(config: &GraspConfig, input: &Path, json: bool, top: usize) -> anyhow:
         );
         for (i, g) in r.valid.iter().take(top).enumerate() {
             let c = &g.candidate;
-            println!(
-                "{i:>3} Q {:+.3}  q_gpd {:.3}  width {:5.1} mm  at [{:+.3} {:+.3} {:+.3}]  approach [{:+.2} {:+.2} {:+.2}]",
-                g.terms.q_grasp,
-                c.q_gpd,
-                c.width * 1e3,
-                c.position.x,
-                c.position.y,
-                c.position.z,
-                c.approach.x,
-                c.approach.y,
-                c.approach.z
-            );
+            println!("{i:>3} Q {:+.3}  {}", g.terms.q_grasp, candidate_row(c));
         }
     }
     let out = serde_json::json!({
@@ -304,22 +308,8 @@ fn try_main() -> anyhow::Result<()> {
                     stats.samples,
                     cands.len()
                 );
-                println!(
-                    "{:>4} {:>6} {:>7}  {:<26} {:<26}",
-                    "rank", "q_gpd", "width", "position", "approach"
-                );
                 for (i, c) in cands.iter().take(shown.min(20)).enumerate() {
-                    println!(
-                        "{i:>4} {:>6.3} {:>6.1}mm  [{:+.3} {:+.3} {:+.3}]   [{:+.2} {:+.2} {:+.2}]",
-                        c.q_gpd,
-                        c.width * 1e3,
-                        c.position.x,
-                        c.position.y,
-                        c.position.z,
-                        c.approach.x,
-                        c.approach.y,
-                        c.approach.z
-                    );
+                    println!("{i:>4} {}", candidate_row(c));
                 }
             }
             let list: Vec<serde_json::Value> = cands

@@ -16,19 +16,31 @@ fn robot_config() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../config/robots/rescue_arm.toml")
 }
 
-#[test]
-fn grasps_on_a_can_are_reachable_collision_free_and_ranked() {
-    let (robot, cfg) = load_robot_config(&robot_config(), &[]).unwrap();
+/// A 7 cm can, 16 cm high, standing on the floor in reach, and its antipodal candidates.
+fn can_on_floor(
+    hand: &HandGeometry,
+) -> (
+    Vec<Point3<f64>>,
+    Vec<Point3<f64>>,
+    Vec<grasp_detection::candidates::Candidate>,
+) {
     let can = cylinder(Point3::new(0.55, 0.05, 0.0), 0.035, 0.16, 6000);
     let floor = ground(0.55, 0.05, 0.0, 0.3, 0.006);
-    let hand = HandGeometry::default();
     let params = DetectParams::default();
     let scorer = GeometricScorer {
         friction_cone_deg: params.friction_cone_deg,
         min_viable: params.min_viable,
     };
     let view = Point3::new(0.3, 0.0, 0.8);
-    let (cands, _) = detect(&can, &floor, &view, &hand, &params, &scorer).unwrap();
+    let (cands, _) = detect(&can, &floor, &view, hand, &params, &scorer).unwrap();
+    (can, floor, cands)
+}
+
+#[test]
+fn grasps_on_a_can_are_reachable_collision_free_and_ranked() {
+    let (robot, cfg) = load_robot_config(&robot_config(), &[]).unwrap();
+    let hand = HandGeometry::default();
+    let (can, floor, cands) = can_on_floor(&hand);
     assert!(cands.len() > 50, "{} candidates", cands.len());
     let tcp = cfg.tcp.isometry();
     let srdf = cfg
@@ -102,16 +114,8 @@ fn the_plan_check_drops_grasps_whose_approach_the_planner_refuses() {
     use grasp_detection::plan_check::{PlanCheck, PlanCheckParams};
     use grasp_detection::validate::Verdict;
     let (robot, cfg) = load_robot_config(&robot_config(), &[]).unwrap();
-    let can = cylinder(Point3::new(0.55, 0.05, 0.0), 0.035, 0.16, 6000);
-    let floor = ground(0.55, 0.05, 0.0, 0.3, 0.006);
     let hand = HandGeometry::default();
-    let params = DetectParams::default();
-    let scorer = GeometricScorer {
-        friction_cone_deg: params.friction_cone_deg,
-        min_viable: params.min_viable,
-    };
-    let view = Point3::new(0.3, 0.0, 0.8);
-    let (cands, _) = detect(&can, &floor, &view, &hand, &params, &scorer).unwrap();
+    let (can, floor, cands) = can_on_floor(&hand);
     let srdf = cfg
         .srdf
         .as_ref()

@@ -407,12 +407,7 @@ fn coverage_command(config: &OperatorConfig, a: &CoverageArgs) -> anyhow::Result
         cam.camera.sensor(),
     )?;
 
-    let robot_path = &config.robot.config;
-    let (robot, robot_cfg) = robot_model::load_robot_config(robot_path, &[])
-        .with_context(|| format!("loading the robot config {}", robot_path.display()))?;
-    let collision = robot_cfg
-        .collision_model(&robot, robot_path, &Default::default())
-        .context("building the robot's collision model")?;
+    let (robot, robot_cfg, collision) = load_robot(config)?;
     let arm = ViewArm {
         robot: &robot,
         collision: &collision,
@@ -747,13 +742,25 @@ fn spawn_map_worker(
     Ok(())
 }
 
-fn run(config: &OperatorConfig) -> anyhow::Result<()> {
+/// The robot of `[robot] config`, its config and its collision model.
+fn load_robot(
+    config: &OperatorConfig,
+) -> anyhow::Result<(
+    robot_model::Robot,
+    robot_model::RobotConfig,
+    robot_model::CollisionModel,
+)> {
     let robot_path = &config.robot.config;
     let (robot, robot_cfg) = robot_model::load_robot_config(robot_path, &[])
         .with_context(|| format!("loading the robot config {}", robot_path.display()))?;
     let collision = robot_cfg
         .collision_model(&robot, robot_path, &Default::default())
         .context("building the robot's collision model")?;
+    Ok((robot, robot_cfg, collision))
+}
+
+fn run(config: &OperatorConfig) -> anyhow::Result<()> {
+    let (robot, robot_cfg, collision) = load_robot(config)?;
     let world_from_base = config.robot.world_from_base.isometry();
     let flange = robot_cfg.hand_eye.parent_link.clone();
     let arm_joints: Vec<usize> = robot
