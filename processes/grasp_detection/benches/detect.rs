@@ -25,7 +25,7 @@ use grasp_detection::quality::GeometricScorer;
 use grasp_detection::ranking::RankingWeights;
 use grasp_detection::selection::{SelectionContext, grasps_for_segment};
 use grasp_detection::synthetic::{cylinder, ground};
-use grasp_detection::validate::{GraspValidator, ValidationParams, ValidatorSetup};
+use grasp_detection::validate::{GraspValidator, ValidationParams};
 use nalgebra::{Isometry3, Point3, Vector3};
 use shared_types::map_service::SurfacePoint;
 
@@ -82,24 +82,16 @@ fn main() {
     let defaults = GraspConfig::default();
     let scoring = Scoring::from_config(&defaults.scoring).expect("the committed model");
     let hand = HandGeometry::default();
-    let srdf = cfg
-        .srdf
-        .as_ref()
-        .map(|s| cfg_path.parent().unwrap().join(s));
     let home = cfg.home_configuration(&robot).unwrap();
     let view = Point3::new(0.3, 0.0, 0.8);
     let validator = || {
-        GraspValidator::new(
+        GraspValidator::for_robot_config(
             &robot,
-            ValidatorSetup {
-                tip: &cfg.tcp.parent_link,
-                tip_from_tcp: cfg.tcp.isometry(),
-                srdf: srdf.as_deref(),
-                ik: cfg.ik.options(),
-                hand,
-                params: ValidationParams::default(),
-                weights: RankingWeights::default(),
-            },
+            &cfg,
+            &cfg_path,
+            hand,
+            ValidationParams::default(),
+            RankingWeights::default(),
         )
         .unwrap()
     };

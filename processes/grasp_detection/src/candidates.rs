@@ -574,47 +574,46 @@ pub fn detect_oriented(
                 // Re-centre the symmetric gripper on the object (pre-shaped: open just past
                 // it) and check again.
                 let yc = 0.5 * (ymin + ymax);
-                let half_for = |width: f64| {
-                    if preshape {
-                        (0.5 * width + params.preshape_margin + clr).min(w / 2.0)
-                    } else {
-                        w / 2.0
-                    }
+                let fit = |half: f64| -> Result<(Hand, f64, f64), Option<Blocked>> {
+                    let h = place(yc, half).map_err(Some)?;
+                    let (ymin, ymax) = extremes(yc - half, yc + half, h.t).ok_or(None)?;
+                    Ok((h, ymin, ymax))
                 };
-                let mut half = half_for(width);
+                // The opening a pre-shaped finger needs beyond the object's extremes.
+                let needed = |ymin: f64, ymax: f64| {
+                    (ymax - yc).max(yc - ymin) + params.preshape_margin + clr
+                };
+                let mut half = if preshape {
+                    (0.5 * width + params.preshape_margin + clr).min(w / 2.0)
+                } else {
+                    w / 2.0
+                };
+                let mut placed = fit(half);
                 // The pre-shaped hand reaches deeper, where the object may be wider than at
                 // the minimum bite: the lanes were checked for the finger opened to `half`,
                 // the planner opens it to the final width plus the margin, which must stay
                 // inside the checked lane (2 clearances wide beyond the finger). One more
                 // placement at the wider opening, then give up.
-                let mut placed = None;
-                for _ in 0..2 {
-                    let h = match place(yc, half) {
-                        Ok(h) => h,
-                        Err(why) => {
-                            placed = Some(Err(Some(why)));
-                            break;
+                if preshape
+                    && let Ok((_, a, b)) = placed
+                    && needed(a, b) > half + 2.0 * clr
+                {
+                    half = needed(a, b).min(w / 2.0);
+                    placed = fit(half).and_then(|(h, a, b)| {
+                        if needed(a, b) <= half + 2.0 * clr {
+                            Ok((h, a, b))
+                        } else {
+                            Err(None)
                         }
-                    };
-                    let Some((ymin, ymax)) = extremes(yc - half, yc + half, h.t) else {
-                        placed = Some(Err(None));
-                        break;
-                    };
-                    let wider = (ymax - yc).max(yc - ymin) + params.preshape_margin + clr;
-                    if !preshape || wider <= half + 2.0 * clr {
-                        placed = Some(Ok((h, ymin, ymax)));
-                        break;
-                    }
-                    half = wider.min(w / 2.0);
-                    placed = Some(Err(None));
+                    });
                 }
                 let (h, ymin, ymax) = match placed {
-                    Some(Ok(v)) => v,
-                    Some(Err(Some(why))) => {
+                    Ok(v) => v,
+                    Err(Some(why)) => {
                         stats.reject(why);
                         continue;
                     }
-                    _ => {
+                    Err(None) => {
                         stats.rejected_not_antipodal += 1;
                         continue;
                     }

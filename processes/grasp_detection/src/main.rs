@@ -133,37 +133,12 @@ fn p3(p: &Point3<f64>) -> [f64; 3] {
 
 /// `grasp_detection select`.
 fn select(config: &GraspConfig, input: &Path, json: bool, top: usize) -> anyhow::Result<()> {
-    use grasp_detection::selection::{SelectionContext, grasps_for_segment};
     let dump = grasp_detection::dump::SelectionDump::read(input)?;
-    let (_robot, mut validator, _home, _frame) = process::robot_and_validator(config)?;
-    let scorer = GeometricScorer {
-        friction_cone_deg: config.detect.friction_cone_deg,
-        min_viable: config.detect.min_viable,
-    };
-    let scoring = grasp_detection::classifier::Scoring::from_config(&config.scoring)
-        .context("loading the grasp-quality model")?;
-    let world_from_base = config.robot.world_from_base.isometry();
-    let mut plan_check = grasp_detection::plan_check::PlanCheck::new(&config.plan_check)
-        .context("setting up the plan check")?;
+    let mut selector = process::Selector::new(config)?;
     let (segment, scene) = (dump.segment_points(), dump.scene_points());
-    let r = grasps_for_segment(
-        &segment,
-        &scene,
-        SelectionContext {
-            world_from_base,
-            hand: &config.hand,
-            detect: &config.detect,
-            support: &config.support,
-            scorer: &scorer,
-            scoring: &scoring,
-            max_rescored: config.process.max_rescored,
-            validator: &mut validator,
-            plan_check: plan_check.as_mut(),
-            seed: &dump.seed,
-            fallback_viewpoint_world: world_from_base * Point3::new(0.0, 0.0, 1.0),
-        },
-    )
-    .with_context(|| format!("detecting grasps on {}", input.display()))?;
+    let r = selector
+        .select(&segment, &scene, &dump.seed)
+        .with_context(|| format!("detecting grasps on {}", input.display()))?;
     let grasps: Vec<serde_json::Value> = r
         .valid
         .iter()

@@ -10,11 +10,14 @@
 use std::time::Duration;
 
 use anyhow::Context;
+use grasp_detection::candidates::DetectError;
 use grasp_detection::config::GraspConfig;
 use grasp_detection::dump::SelectionDump;
 use grasp_detection::quality::GeometricScorer;
-use grasp_detection::selection::{SelectionContext, fill_message, grasps_for_segment};
-use grasp_detection::validate::{GraspValidator, ValidatorSetup};
+use grasp_detection::selection::{
+    SelectionContext, SelectionResult, fill_message, grasps_for_segment,
+};
+use grasp_detection::validate::GraspValidator;
 use nalgebra::Point3;
 use robot_model::Robot;
 use shared_types::map_service::{POINTS_WITH_SCENE, PointsRequest, STATUS_OK, SurfacePoint};
@@ -51,59 +54,109 @@ struct Done {
     segment_id: u32,
     n_seg: usize,
     scene_points: usize,
-    result: Result<
-        grasp_detection::selection::SelectionResult,
-        grasp_detection::candidates::DetectError,
-    >,
+    result: Result<SelectionResult, DetectError>,
 }
 
-/// The robot (leaked: the validator borrows it for the life of the process), its validator
-/// and its home configuration, from `config`.
-pub fn robot_and_validator(
-    config: &GraspConfig,
-) -> anyhow::Result<(&'static Robot, GraspValidator<'static>, Vec<f64>, FrameId)> {
-    let path = &config.robot.config;
-    let (robot, robot_config) = robot_model::load_robot_config(path, &[])
-        .with_context(|| format!("loading the robot config {}", path.display()))?;
-    let robot: &'static Robot = Box::leak(Box::new(robot));
-    let srdf = robot_config
-        .srdf
-        .as_ref()
-        .map(|s| path.parent().unwrap_or(std::path::Path::new(".")).join(s));
-    let validator = GraspValidator::new(
-        robot,
-        ValidatorSetup {
-            tip: &robot_config.tcp.parent_link,
-            tip_from_tcp: robot_config.tcp.isometry(),
-            srdf: srdf.as_deref(),
-            ik: robot_config.ik.options(),
-            hand: config.hand,
-            params: config.validation.clone(),
-            weights: config.ranking,
-        },
-    )
-    .context("setting up the grasp validator")?;
-    let home = robot_config
-        .home_configuration(robot)
-        .context("the robot config's home configuration")?;
-    let base_frame = robot
-        .links()
-        .first()
-        .map(|l| FrameId::truncating(&l.name))
-        .unwrap_or_else(|| FrameId::truncating(&robot_config.tcp.parent_link));
-    Ok((robot, validator, home, base_frame))
+/// Everything a selection needs besides its map points, set up once from the config: the
+/// robot (leaked: the validator borrows it for the life of the process), its validator, the
+/// scores and the plan check. `run` and the offline `select` both use it.
+pub struct Selector {
+    config: GraspConfig,
+    validator: GraspValidator<'static>,
+    scorer: GeometricScorer,
+    scoring: grasp_detection::classifier::Scoring,
+    plan_check: Option<grasp_detection::plan_check::PlanCheck>,
+    /// The robot config's home configuration (the IK seed until joint states arrive).
+    pub home: Vec<f64>,
+    /// The robot's base link, the frame of the published grasps.
+    pub base_frame: FrameId,
+    /// The robot.
+    pub robot: &'static Robot,
+}
+
+impl Selector {
+    /// Loads the robot, the grasp-quality model and the motion planner of `config`.
+    pub fn new(config: &GraspConfig) -> anyhow::Result<Self> {
+        let path = &config.robot.config;
+        let (robot, robot_config) = robot_model::load_robot_config(path, &[])
+            .with_context(|| format!("loading the robot config {}", path.display()))?;
+        let robot: &'static Robot = Box::leak(Box::new(robot));
+        let validator = GraspValidator::for_robot_config(
+            robot,
+            &robot_config,
+            path,
+            config.hand,
+            config.validation.clone(),
+            config.ranking,
+        )
+        .context("setting up the grasp validator")?;
+        let home = robot_config
+            .home_configuration(robot)
+            .context("the robot config's home configuration")?;
+        let base_frame = robot
+            .links()
+            .first()
+            .map(|l| FrameId::truncating(&l.name))
+            .unwrap_or_else(|| FrameId::truncating(&robot_config.tcp.parent_link));
+        let scoring = grasp_detection::classifier::Scoring::from_config(&config.scoring)
+            .context("loading the grasp-quality model")?;
+        let plan_check = grasp_detection::plan_check::PlanCheck::new(&config.plan_check)
+            .context("setting up the plan check")?;
+        Ok(Self {
+            config: config.clone(),
+            validator,
+            scorer: GeometricScorer {
+                friction_cone_deg: config.detect.friction_cone_deg,
+                min_viable: config.detect.min_viable,
+            },
+            scoring,
+            plan_check,
+            home,
+            base_frame,
+            robot,
+        })
+    }
+
+    /// The name of the grasp quality in use.
+    pub fn scoring_name(&self) -> &'static str {
+        self.scoring.name()
+    }
+
+    /// Detects, validates and ranks grasps on `segment` among `scene` (world-frame map
+    /// points) with the IK seed `seed`.
+    pub fn select(
+        &mut self,
+        segment: &[SurfacePoint],
+        scene: &[SurfacePoint],
+        seed: &[f64],
+    ) -> Result<SelectionResult, DetectError> {
+        let c = &self.config;
+        let world_from_base = c.robot.world_from_base.isometry();
+        grasps_for_segment(
+            segment,
+            scene,
+            SelectionContext {
+                world_from_base,
+                hand: &c.hand,
+                detect: &c.detect,
+                support: &c.support,
+                scorer: &self.scorer,
+                scoring: &self.scoring,
+                max_rescored: c.process.max_rescored,
+                validator: &mut self.validator,
+                plan_check: self.plan_check.as_mut(),
+                seed,
+                fallback_viewpoint_world: world_from_base * Point3::new(0.0, 0.0, 1.0),
+            },
+        )
+    }
 }
 
 pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
-    let (robot, mut validator, mut seed, base_frame) = robot_and_validator(config)?;
-    let scorer = GeometricScorer {
-        friction_cone_deg: config.detect.friction_cone_deg,
-        min_viable: config.detect.min_viable,
-    };
-    let scoring = grasp_detection::classifier::Scoring::from_config(&config.scoring)
-        .context("loading the grasp-quality model")?;
-    tracing::info!(scoring = scoring.name(), "grasp quality");
-    let world_from_base = config.robot.world_from_base.isometry();
+    let mut selector = Selector::new(config)?;
+    tracing::info!(scoring = selector.scoring_name(), "grasp quality");
+    let (robot, base_frame) = (selector.robot, selector.base_frame);
+    let mut seed = selector.home.clone();
 
     // Detection, re-scoring and validation take from tens of ms (release) to seconds (debug
     // builds, big segments): they run on a worker thread, so that the event loop keeps its
@@ -111,14 +164,7 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
     // supersedes an older one that has not started.
     let (job_tx, job_rx) = std::sync::mpsc::channel::<Job>();
     let (done_tx, done_rx) = std::sync::mpsc::channel::<Done>();
-    let hand = config.hand;
-    let detect = config.detect.clone();
-    let support = config.support;
-    let max_rescored = config.process.max_rescored;
-    let viewpoint = world_from_base * Point3::new(0.0, 0.0, 1.0);
     let dump_dir = config.process.dump_dir.clone();
-    let mut plan_check = grasp_detection::plan_check::PlanCheck::new(&config.plan_check)
-        .context("setting up the plan check")?;
     std::thread::Builder::new()
         .name("grasp-worker".into())
         .spawn(move || {
@@ -139,23 +185,7 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                         Err(e) => tracing::warn!(%e, "could not dump the selection"),
                     }
                 }
-                let result = grasps_for_segment(
-                    segment,
-                    scene,
-                    SelectionContext {
-                        world_from_base,
-                        hand: &hand,
-                        detect: &detect,
-                        support: &support,
-                        scorer: &scorer,
-                        scoring: &scoring,
-                        max_rescored,
-                        validator: &mut validator,
-                        plan_check: plan_check.as_mut(),
-                        seed: &job.seed,
-                        fallback_viewpoint_world: viewpoint,
-                    },
-                );
+                let result = selector.select(segment, scene, &job.seed);
                 let done = Done {
                     segment_id: job.segment_id,
                     n_seg: job.n_seg,

@@ -18,6 +18,8 @@ use nalgebra::{Matrix3, Point3, SymmetricEigen, Vector3};
 use serde::Deserialize;
 use shared_types::map_service::SurfacePoint;
 
+use crate::cloud::Grid;
+
 /// `[support]` of `config/grasp_detection.toml`.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -183,67 +185,31 @@ pub fn reclaim_flank(
         return stats;
     }
     // Grow from the segment through candidate points (chains of steps <= step_m), within
-    // reach_m of the segment. A uniform grid of cell step_m finds the neighbours.
-    let step = params.step_m;
-    let cell = |p: &Point3<f64>| -> [i64; 3] {
-        [
-            (p.x / step).floor() as i64,
-            (p.y / step).floor() as i64,
-            (p.z / step).floor() as i64,
-        ]
-    };
-    let mut grid: std::collections::HashMap<[i64; 3], Vec<usize>> =
-        std::collections::HashMap::new();
-    for (i, p) in scene.iter().enumerate() {
-        if candidate[i] {
-            grid.entry(cell(&pt(p))).or_default().push(i);
-        }
-    }
-    let mut seg_grid: std::collections::HashMap<[i64; 3], Vec<Point3<f64>>> =
-        std::collections::HashMap::new();
-    for p in segment.iter() {
-        let q = pt(p);
-        seg_grid.entry(cell(&q)).or_default().push(q);
-    }
-    let reach_cells = (params.reach_m / step).ceil() as i64;
-    let near_segment = |q: &Point3<f64>| -> bool {
-        let c = cell(q);
-        for dx in -reach_cells..=reach_cells {
-            for dy in -reach_cells..=reach_cells {
-                for dz in -reach_cells..=reach_cells {
-                    if let Some(v) = seg_grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz])
-                        && v.iter().any(|s| (s - q).norm() <= params.reach_m)
-                    {
-                        return true;
-                    }
-                }
-            }
-        }
-        false
-    };
-    let mut taken = vec![false; scene.len()];
-    let mut frontier: Vec<Point3<f64>> = segment.iter().map(pt).collect();
+    // reach_m of the segment.
+    let seg_pts: Vec<Point3<f64>> = segment.iter().map(pt).collect();
+    let seg_grid = Grid::new(&seg_pts, params.reach_m);
+    let (ids, cand_pts): (Vec<usize>, Vec<Point3<f64>>) = (0..scene.len())
+        .filter(|&i| candidate[i])
+        .map(|i| (i, pt(&scene[i])))
+        .filter(|(_, p)| seg_grid.any_within(&seg_pts, p, params.reach_m))
+        .unzip();
+    let cand_grid = Grid::new(&cand_pts, params.step_m);
+    let mut reached = vec![false; cand_pts.len()];
+    let mut frontier = seg_pts;
+    let mut near = Vec::new();
     while let Some(q) = frontier.pop() {
-        let c = cell(&q);
-        for dx in -1..=1 {
-            for dy in -1..=1 {
-                for dz in -1..=1 {
-                    let Some(v) = grid.get(&[c[0] + dx, c[1] + dy, c[2] + dz]) else {
-                        continue;
-                    };
-                    for &i in v {
-                        if taken[i] {
-                            continue;
-                        }
-                        let p = pt(&scene[i]);
-                        if (p - q).norm() <= step && near_segment(&p) {
-                            taken[i] = true;
-                            frontier.push(p);
-                        }
-                    }
-                }
+        near.clear();
+        cand_grid.within(&cand_pts, &q, params.step_m, &mut near);
+        for &k in &near {
+            if !reached[k as usize] {
+                reached[k as usize] = true;
+                frontier.push(cand_pts[k as usize]);
             }
         }
+    }
+    let mut taken = vec![false; scene.len()];
+    for (k, &i) in ids.iter().enumerate() {
+        taken[i] = reached[k];
     }
     let label = segment[0].label;
     let mut kept = Vec::with_capacity(scene.len());

@@ -204,6 +204,36 @@ pub fn tcp_pose(c: &Candidate, hand: &HandGeometry) -> Isometry3<f64> {
 }
 
 impl<'r> GraspValidator<'r> {
+    /// A validator for `robot` as its robot config (`config`, read from `config_path`)
+    /// describes it: the TCP, the SRDF (relative to the config's folder), the IK settings.
+    pub fn for_robot_config(
+        robot: &'r Robot,
+        config: &robot_model::RobotConfig,
+        config_path: &std::path::Path,
+        hand: HandGeometry,
+        params: ValidationParams,
+        weights: RankingWeights,
+    ) -> Result<Self, ValidateError> {
+        let srdf = config.srdf.as_ref().map(|s| {
+            config_path
+                .parent()
+                .unwrap_or(std::path::Path::new("."))
+                .join(s)
+        });
+        Self::new(
+            robot,
+            ValidatorSetup {
+                tip: &config.tcp.parent_link,
+                tip_from_tcp: config.tcp.isometry(),
+                srdf: srdf.as_deref(),
+                ik: config.ik.options(),
+                hand,
+                params,
+                weights,
+            },
+        )
+    }
+
     /// A validator for `robot` as described by `setup`.
     pub fn new(robot: &'r Robot, setup: ValidatorSetup<'_>) -> Result<Self, ValidateError> {
         let ValidatorSetup {

@@ -8,7 +8,7 @@ use grasp_detection::hand::{DetectParams, HandGeometry};
 use grasp_detection::quality::GeometricScorer;
 use grasp_detection::ranking::RankingWeights;
 use grasp_detection::synthetic::{cylinder, ground};
-use grasp_detection::validate::{GraspValidator, ValidationParams, ValidatorSetup, tcp_pose};
+use grasp_detection::validate::{GraspValidator, ValidationParams, tcp_pose};
 use nalgebra::Point3;
 use robot_model::load_robot_config;
 
@@ -42,26 +42,17 @@ fn grasps_on_a_can_are_reachable_collision_free_and_ranked() {
     let hand = HandGeometry::default();
     let (can, floor, cands) = can_on_floor(&hand);
     assert!(cands.len() > 50, "{} candidates", cands.len());
-    let tcp = cfg.tcp.isometry();
-    let srdf = cfg
-        .srdf
-        .as_ref()
-        .map(|s| robot_config().parent().unwrap().join(s));
     let vparams = ValidationParams {
         budget_ms: 60_000,
         ..ValidationParams::default()
     };
-    let mut v = GraspValidator::new(
+    let mut v = GraspValidator::for_robot_config(
         &robot,
-        ValidatorSetup {
-            tip: &cfg.tcp.parent_link,
-            tip_from_tcp: tcp,
-            srdf: srdf.as_deref(),
-            ik: cfg.ik.options(),
-            hand,
-            params: vparams,
-            weights: RankingWeights::default(),
-        },
+        &cfg,
+        &robot_config(),
+        hand,
+        vparams,
+        RankingWeights::default(),
     )
     .unwrap();
     let home = cfg.home_configuration(&robot).unwrap();
@@ -73,6 +64,7 @@ fn grasps_on_a_can_are_reachable_collision_free_and_ranked() {
         rej.ik + rej.collision + rej.limits > 0,
         "some candidates must fail on a real arm: {rej:?}"
     );
+    let tcp = cfg.tcp.isometry();
     let chain = robot.chain(&cfg.tcp.parent_link, Some(&tcp)).unwrap();
     for g in &valid {
         // The IK solutions put the TCP where the grasp says.
@@ -116,25 +108,17 @@ fn the_plan_check_drops_grasps_whose_approach_the_planner_refuses() {
     let (robot, cfg) = load_robot_config(&robot_config(), &[]).unwrap();
     let hand = HandGeometry::default();
     let (can, floor, cands) = can_on_floor(&hand);
-    let srdf = cfg
-        .srdf
-        .as_ref()
-        .map(|s| robot_config().parent().unwrap().join(s));
-    let mut v = GraspValidator::new(
+    let mut v = GraspValidator::for_robot_config(
         &robot,
-        ValidatorSetup {
-            tip: &cfg.tcp.parent_link,
-            tip_from_tcp: cfg.tcp.isometry(),
-            srdf: srdf.as_deref(),
-            ik: cfg.ik.options(),
-            hand,
-            params: ValidationParams {
-                budget_ms: 60_000,
-                max_valid: 40,
-                ..ValidationParams::default()
-            },
-            weights: RankingWeights::default(),
+        &cfg,
+        &robot_config(),
+        hand,
+        ValidationParams {
+            budget_ms: 60_000,
+            max_valid: 40,
+            ..ValidationParams::default()
         },
+        RankingWeights::default(),
     )
     .unwrap();
     let home = cfg.home_configuration(&robot).unwrap();

@@ -368,9 +368,6 @@ impl DistanceGrid {
     /// (capped at the grid's `max_distance`): at least that when nothing is nearer.
     fn exact_distance(&self, e: &ExactPoints, p: &Vector3<f64>, enough: f64) -> f64 {
         let radius = enough.min(self.max_distance) + e.inflation;
-        if !radius.is_finite() {
-            return f64::INFINITY;
-        }
         // A point is at most half a cell diagonal from its node.
         let reach = radius + 0.5 * 3f64.sqrt() * self.resolution;
         let mut lo = [0usize; 3];
