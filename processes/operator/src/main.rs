@@ -122,7 +122,7 @@ enum Cmd {
         target: Option<String>,
         /// Run N random cluttered scenes instead (5 to 10 objects drawn from pipes, boxes,
         /// cylinders, rope-like chains and tape rolls; a random target each); the last line
-        /// is `{"success_rate":..,"results":[..]}`. The scene files are kept.
+        /// is `{"success_rate":..,"single_contact_success_rate":..,"results":[..]}`. The scene files are kept.
         #[arg(long, conflicts_with_all = ["scene", "target"])]
         batch: Option<usize>,
         /// Seed of the first random scene (scene i uses seed + i).
@@ -481,12 +481,19 @@ fn print_outcome(o: &scenario::Outcome) {
     );
     if let Some(v) = &o.verdict {
         println!(
-            "judge:    opening {:?} m, face distance {:?} m, normal angles {:?} deg, lift {:?} m",
-            v.closed_opening_m, v.face_distance_m, v.normal_angle_deg, v.lift_m
+            "judge:    opening {:?} m, face distance {:?} m, normal angles {:?} deg (every contact: {:?}), lift {:?} m",
+            v.closed_opening_m,
+            v.face_distance_m,
+            v.normal_angle_deg,
+            v.contact_angles_deg,
+            v.lift_m
         );
         for f in &v.failures {
             println!("          - {f}");
         }
+    }
+    if let Some(e) = o.tcp_error_mm {
+        println!("tcp:      ended {e:.1} mm from the executed candidate's planned TCP");
     }
     println!("recorded: {}", o.recordings);
     if let Some(r) = &o.recording {

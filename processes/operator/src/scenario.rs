@@ -57,6 +57,9 @@ pub struct Outcome {
     pub detail: String,
     /// The ground-truth judgement (absent when nothing was executed).
     pub verdict: Option<Verdict>,
+    /// How far the measured TCP ended, with the fingers closed, from where the executed
+    /// candidate put it, mm (tracking and planning error; absent when nothing was executed).
+    pub tcp_error_mm: Option<f64>,
     /// The MCAP recording of the run (folder).
     pub recordings: String,
     /// The run's pipeline name (its recordings are `<recordings>/<pipeline>_*.mcap`).
@@ -609,6 +612,7 @@ fn run_pipeline(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result
         phase: String::new(),
         detail: String::new(),
         verdict: None,
+        tcp_error_mm: None,
         recordings: recordings.display().to_string(),
         pipeline: format!("scenario-{}", inst.tag),
         recording: None,
@@ -792,10 +796,39 @@ fn run_pipeline(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result
     let mut outcome = finish(outcome, &v);
     if moved_at.is_some() {
         let verdict = judge.judge(label, &samples);
+        outcome.tcp_error_mm = verdict
+            .closed_sample
+            .and_then(|i| tcp_error_mm(&robot, &robot_cfg, &scene, &samples[i], &v));
         outcome.success = outcome.phase == "done" && verdict.success;
         outcome.verdict = Some(verdict);
     }
     Ok(outcome)
+}
+
+/// Distance between the TCP at joint configuration `q` (base frame) and the planned TCP
+/// position of the candidate the status `v` says was executed (world frame), mm.
+fn tcp_error_mm(
+    robot: &robot_model::Robot,
+    cfg: &robot_model::RobotConfig,
+    scene: &Scene,
+    q: &[f64],
+    v: &serde_json::Value,
+) -> Option<f64> {
+    let rank = v["procedure"]["executing_rank"].as_u64()?;
+    let grasp = v["candidates"]["grasps"]
+        .as_array()?
+        .iter()
+        .find(|g| g["rank"].as_u64() == Some(rank))?;
+    let p: Vec<f64> = grasp["position"]
+        .as_array()?
+        .iter()
+        .filter_map(|x| x.as_f64())
+        .collect();
+    let planned = Point3::new(*p.first()?, *p.get(1)?, *p.get(2)?);
+    let link = robot.link_index(&cfg.tcp.parent_link).ok()?;
+    let poses = robot.forward_kinematics(q).ok()?;
+    let tcp = scene.world_from_base * poses[link] * cfg.tcp.isometry();
+    Some((Point3::from(tcp.translation.vector) - planned).norm() * 1e3)
 }
 
 /// The result of `--batch`.
@@ -803,6 +836,9 @@ fn run_pipeline(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result
 pub struct Batch {
     /// Share of the scenes whose grasp succeeded (an error counts as a failure).
     pub success_rate: f64,
+    /// Share that succeeded with each finger's deepest contact alone inside the friction
+    /// cone (the judge's stricter single-contact reading, [`Verdict::single_contact_success`]).
+    pub single_contact_success_rate: f64,
     /// Scenes run.
     pub scenes: usize,
     /// Seed of the first scene.
@@ -819,7 +855,7 @@ pub fn run_batch(n: usize, seed: u64, s: &Settings) -> anyhow::Result<Batch> {
         std::env::temp_dir().join(format!("rescue-grasp-batch-{seed}-{}", std::process::id()));
     std::fs::create_dir_all(&dir)?;
     let mut results = Vec::new();
-    let mut ok = 0usize;
+    let (mut ok, mut single) = (0usize, 0usize);
     for i in 0..n {
         let k = seed + i as u64;
         let (text, target) = random_scene(k);
@@ -835,6 +871,9 @@ pub fn run_batch(n: usize, seed: u64, s: &Settings) -> anyhow::Result<Batch> {
                     o.detail
                 );
                 ok += usize::from(o.success);
+                single += usize::from(
+                    o.success && o.verdict.as_ref().is_some_and(|v| v.single_contact_success),
+                );
                 results.push(serde_json::to_value(&o)?);
             }
             Err(e) => {
@@ -849,6 +888,11 @@ pub fn run_batch(n: usize, seed: u64, s: &Settings) -> anyhow::Result<Batch> {
     }
     Ok(Batch {
         success_rate: if n == 0 { 0.0 } else { ok as f64 / n as f64 },
+        single_contact_success_rate: if n == 0 {
+            0.0
+        } else {
+            single as f64 / n as f64
+        },
         scenes: n,
         seed,
         scene_dir: dir.display().to_string(),

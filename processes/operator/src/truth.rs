@@ -12,13 +12,18 @@
 //!    most `contact_tolerance_m` (a finger that stops short holds nothing) and at least
 //!    `-max_penetration_m` (a finger that ended deep inside the object closed on something
 //!    else than its surface; the planner squeezes by `close_squeeze_m`, a few mm).
-//! 3. **Antipodal**: at each finger's contact (the face point deepest in the object, backed
-//!    off along the finger's closing travel to where it first touched the surface) the
-//!    object's outward surface normal makes at most `friction_cone_deg` with the direction
-//!    from the object to that finger; the two fingers push along opposite directions. With
-//!    Coulomb friction `mu >= tan(cone)` such a grasp holds the object against any small
-//!    disturbance (Nguyen's force-closure condition for two soft-finger contacts, the test
-//!    GPD's labels use).
+//! 3. **Antipodal**: each finger's face touches the object in one or more patches (the face
+//!    points within `contact_depth_m` of its deepest one, the give of a finger pad; a flat
+//!    face on a convex surface makes one patch, on a concave one, such as a ring's inner side,
+//!    it rests on two separate ones at its edges). A patch's contact is the centre of its
+//!    deepest face points, backed off along the finger's closing travel to where it first
+//!    touched the surface. The finger holds when its push lies in the convex cone spanned by
+//!    the friction cones (`friction_cone_deg`) about the object's outward normals at its
+//!    contacts: every contact force can then stay inside its cone. With one contact this is
+//!    the two-contact test of GPD's labels (Nguyen's force-closure condition for two soft
+//!    fingers with Coulomb friction `mu >= tan(cone)`): the normal within the cone of the
+//!    direction from the object to that finger. The verdict also says whether the deepest
+//!    contact alone passes (`single_contact_success`, the stricter reading).
 //! 4. **Nothing else**: no other object (the support included) is within
 //!    `contact_tolerance_m` inside a finger's face, and the line between the two contacts
 //!    passes through no other object.
@@ -56,6 +61,9 @@ pub struct JudgeParams {
     pub max_penetration_m: f64,
     /// Friction cone half-angle of the antipodal test, degrees.
     pub friction_cone_deg: f64,
+    /// Face points this much deeper than the face's deepest one still touch (the give of a
+    /// finger pad), m: they make the face's contact patches.
+    pub contact_depth_m: f64,
     /// Smallest rise of the hand after the close, m.
     pub min_lift_m: f64,
     /// Finger position tolerance for "closed" and "still closed", m.
@@ -78,6 +86,7 @@ impl Default for JudgeParams {
             contact_tolerance_m: 0.003,
             max_penetration_m: 0.008,
             friction_cone_deg: 20.0,
+            contact_depth_m: 0.0015,
             min_lift_m: 0.05,
             settle_m: 0.0005,
         }
@@ -97,9 +106,14 @@ pub struct Verdict {
     pub closed_opening_m: Option<f64>,
     /// Per finger: smallest signed distance of its face to the target, m.
     pub face_distance_m: [Option<f64>; 2],
-    /// Per finger: angle between the target's normal at the contact and the direction to
-    /// the finger, degrees.
+    /// Per finger: angle between the target's normal at the deepest contact and the
+    /// direction to the finger, degrees.
     pub normal_angle_deg: [Option<f64>; 2],
+    /// Per finger: the same angle at each of its contact patches, degrees.
+    pub contact_angles_deg: [Vec<f64>; 2],
+    /// `success`, and each finger's deepest contact alone is within the friction cone (the
+    /// single-contact reading of the antipodal test).
+    pub single_contact_success: bool,
     /// Other objects a finger touches or the fingers enclose.
     pub other_objects: Vec<String>,
     /// Rise of the hand after the close with the fingers closed, m.
@@ -274,6 +288,8 @@ impl<'r> GraspJudge<'r> {
             closed_opening_m: None,
             face_distance_m: [None; 2],
             normal_angle_deg: [None; 2],
+            contact_angles_deg: [Vec::new(), Vec::new()],
+            single_contact_success: false,
             other_objects: Vec::new(),
             lift_m: None,
         };
@@ -316,6 +332,7 @@ impl<'r> GraspJudge<'r> {
 
         // 2-4 at the closed configuration.
         let mut contacts = [Point3::origin(); 2];
+        let mut single_off = false;
         let mut others = std::collections::BTreeSet::new();
         for (k, &(link, sign)) in self.finger_links.iter().enumerate() {
             let pose = poses[link];
@@ -337,17 +354,6 @@ impl<'r> GraspJudge<'r> {
                 }
             }
             let best = face.iter().map(|f| f.0).fold(f64::INFINITY, f64::min);
-            // The contact: the centre of the face points as deep as the deepest (within
-            // half a millimetre; a flat face on a flat side touches all over).
-            let deep: Vec<&Point3<f64>> = face
-                .iter()
-                .filter(|f| f.0 <= best + 0.0005)
-                .map(|f| &f.1)
-                .collect();
-            let best_pt = Point3::from(
-                deep.iter().map(|p| p.coords).sum::<Vector3<f64>>() / deep.len().max(1) as f64,
-            );
-            contacts[k] = best_pt;
             v.face_distance_m[k] = Some(best);
             if best > p.contact_tolerance_m {
                 v.failures.push(format!(
@@ -365,31 +371,34 @@ impl<'r> GraspJudge<'r> {
             // The direction from the object to this finger: the finger's closing axis
             // reversed (the face pushes along -sign * y).
             let to_finger = pose.rotation * (Vector3::y() * sign);
-            // The drives model no contact, so a squeezing finger ends inside the object; the
-            // contact is where its face first touched the surface: backed off along its
-            // closing travel to the surface (inside a thin wall, the deepest point's nearest
-            // surface is the wall's far side, whose normal would point the wrong way).
-            let touch = if best < 0.0 {
-                let (mut lo, mut hi) = (0.0, -best + p.max_penetration_m);
-                for _ in 0..30 {
-                    let mid = 0.5 * (lo + hi);
-                    if self.distance_to(target, &(best_pt + to_finger * mid)) < 0.0 {
-                        lo = mid;
-                    } else {
-                        hi = mid;
-                    }
-                }
-                best_pt + to_finger * hi
-            } else {
-                best_pt
-            };
-            let n = self.normal(target, &touch);
-            let angle = n.dot(&to_finger).clamp(-1.0, 1.0).acos().to_degrees();
+            let touches: Vec<Touch> = contact_patches(&face, N, best + p.contact_depth_m)
+                .iter()
+                .map(|patch| self.touch(target, &face, patch, &to_finger))
+                .collect();
+            // The deepest patch is the contact of the single-contact test and of the line
+            // between the fingers.
+            let first = touches
+                .iter()
+                .min_by(|a, b| a.depth.total_cmp(&b.depth))
+                .expect("the deepest face point is in a patch");
+            contacts[k] = first.face_point;
+            let angle = first.angle_deg(&to_finger);
             v.normal_angle_deg[k] = Some(angle);
-            if angle > p.friction_cone_deg {
+            v.contact_angles_deg[k] = touches.iter().map(|t| t.angle_deg(&to_finger)).collect();
+            single_off |= angle > p.friction_cone_deg;
+            let normals: Vec<Vector3<f64>> = touches.iter().map(|t| t.normal).collect();
+            if !in_friction_hull(&to_finger, &normals, p.friction_cone_deg.to_radians()) {
                 v.failures.push(format!(
-                    "finger {k}: the surface normal is {angle:.1} deg off the closing axis (cone {:.0} deg)",
-                    p.friction_cone_deg
+                    "finger {k}: the surface normal is {angle:.1} deg off the closing axis (cone {:.0} deg){}",
+                    p.friction_cone_deg,
+                    if touches.len() > 1 {
+                        format!(
+                            ", and its {} contacts' cones together do not hold the push either",
+                            touches.len()
+                        )
+                    } else {
+                        String::new()
+                    }
                 ));
             }
         }
@@ -431,8 +440,151 @@ impl<'r> GraspJudge<'r> {
             ));
         }
         v.success = v.failures.is_empty();
+        v.single_contact_success = v.success && !single_off;
         v
     }
+
+    /// One contact patch of a finger face: its contact at the centre of its deepest points
+    /// (within half a millimetre: a flat face on a flat side touches all over), backed off
+    /// along the finger's closing travel to where it first touched the surface (the drives
+    /// model no contact, so a squeezing finger ends inside the object; inside a thin wall the
+    /// deepest point's nearest surface is the wall's far side, whose normal points the wrong
+    /// way), and the object's outward normal there.
+    fn touch(
+        &self,
+        target: u16,
+        face: &[(f64, Point3<f64>)],
+        patch: &[usize],
+        to_finger: &Vector3<f64>,
+    ) -> Touch {
+        let depth = patch
+            .iter()
+            .map(|&i| face[i].0)
+            .fold(f64::INFINITY, f64::min);
+        let deep: Vec<Vector3<f64>> = patch
+            .iter()
+            .filter(|&&i| face[i].0 <= depth + 0.0005)
+            .map(|&i| face[i].1.coords)
+            .collect();
+        let face_point = Point3::from(deep.iter().sum::<Vector3<f64>>() / deep.len() as f64);
+        let at = if depth < 0.0 {
+            let (mut lo, mut hi) = (0.0, -depth + self.params.max_penetration_m);
+            for _ in 0..30 {
+                let mid = 0.5 * (lo + hi);
+                if self.distance_to(target, &(face_point + to_finger * mid)) < 0.0 {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+            face_point + to_finger * hi
+        } else {
+            face_point
+        };
+        Touch {
+            face_point,
+            depth,
+            normal: self.normal(target, &at),
+        }
+    }
+}
+
+/// Where a finger face touches the object.
+struct Touch {
+    /// The centre of the patch's deepest face points.
+    face_point: Point3<f64>,
+    /// The patch's smallest signed distance to the object, m.
+    depth: f64,
+    /// The object's outward normal where the face first touched it.
+    normal: Vector3<f64>,
+}
+
+impl Touch {
+    /// Angle between the normal and the direction to the finger, degrees.
+    fn angle_deg(&self, to_finger: &Vector3<f64>) -> f64 {
+        self.normal
+            .dot(to_finger)
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees()
+    }
+}
+
+/// The contact patches of a face sampled on an `n` x `n` grid (`face[i * n + j]`, signed
+/// distance first): the face points within `depth` of the object, grouped into 8-connected
+/// regions of the grid. A flat face on a convex surface touches in one patch; on a concave one
+/// (a ring's inner side) it can rest on two separate ones, at its edges.
+fn contact_patches(face: &[(f64, Point3<f64>)], n: usize, depth: f64) -> Vec<Vec<usize>> {
+    let mut seen = vec![false; face.len()];
+    let mut patches = Vec::new();
+    for start in 0..face.len() {
+        if seen[start] || face[start].0 > depth {
+            continue;
+        }
+        seen[start] = true;
+        let mut patch = vec![start];
+        let mut next = 0;
+        while next < patch.len() {
+            let (i, j) = (patch[next] / n, patch[next] % n);
+            next += 1;
+            for di in -1i64..=1 {
+                for dj in -1i64..=1 {
+                    let (a, b) = (i as i64 + di, j as i64 + dj);
+                    if a < 0 || b < 0 || a >= n as i64 || b >= n as i64 {
+                        continue;
+                    }
+                    let m = a as usize * n + b as usize;
+                    if !seen[m] && face[m].0 <= depth {
+                        seen[m] = true;
+                        patch.push(m);
+                    }
+                }
+            }
+        }
+        patches.push(patch);
+    }
+    patches
+}
+
+/// Whether the unit direction `d` lies in the convex cone spanned by the friction cones of
+/// half-angle `half_angle` (rad) about the unit `normals`: the contacts can then push back
+/// along `d` with every contact force inside its own cone (no slip). Each cone is inner-
+/// approximated by 32 rays on its boundary; in the central projection about `d` the test is
+/// whether the origin lies in the convex hull of the rays' images (no angular gap of half a
+/// turn or more around it).
+fn in_friction_hull(d: &Vector3<f64>, normals: &[Vector3<f64>], half_angle: f64) -> bool {
+    if normals.iter().any(|n| n.dot(d) >= half_angle.cos()) {
+        return true;
+    }
+    let perp = |v: &Vector3<f64>| {
+        let other = if v.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
+        let e1 = v.cross(&other).normalize();
+        (e1, v.cross(&e1))
+    };
+    let (e1, e2) = perp(d);
+    let mut angles = Vec::new();
+    for n in normals {
+        let (f1, f2) = perp(n);
+        for j in 0..32 {
+            let phi = std::f64::consts::TAU * j as f64 / 32.0;
+            let ray = n * half_angle.cos() + (f1 * phi.cos() + f2 * phi.sin()) * half_angle.sin();
+            let w = ray.dot(d);
+            if w > 1e-9 {
+                angles.push((ray.dot(&e2) / w).atan2(ray.dot(&e1) / w));
+            }
+        }
+    }
+    if angles.is_empty() {
+        return false;
+    }
+    angles.sort_by(f64::total_cmp);
+    let wrap = angles[0] + std::f64::consts::TAU - angles[angles.len() - 1];
+    let widest = angles.windows(2).map(|w| w[1] - w[0]).fold(wrap, f64::max);
+    widest < std::f64::consts::PI
 }
 
 #[cfg(test)]
@@ -629,6 +781,100 @@ mod tests {
             "{v:?}"
         );
         assert!(v.normal_angle_deg[0].unwrap() < 1.0, "{v:?}");
+    }
+
+    /// A flat finger inside a ring's bore rests on the concave inner wall at its two edges,
+    /// each 29 deg off the closing axis: the deepest contact alone fails the cone, the two
+    /// together hold the push (the grasp a tape roll's wall gets).
+    #[test]
+    fn a_face_resting_on_a_concave_wall_at_both_edges_holds() {
+        let (robot, home) = robot();
+        // Opening 7.6 mm across a 6 mm wall: 0.5 mm of squeeze on each side.
+        let closed = with_fingers(&robot, &home, 0.0038);
+        let poses = robot.forward_kinematics(&closed).unwrap();
+        let left = poses[robot.link_index("finger_left_link").unwrap()];
+        // The bore (radius 20 mm) along the finger's length, its axis 17.9 mm behind the
+        // left face: the face's edges (x = +-10 mm) are 0.5 mm into the wall, its middle
+        // 2.1 mm clear of it.
+        let (r_in, r_out, h) = (0.020, 0.026, (0.0205f64.powi(2) - 0.01f64.powi(2)).sqrt());
+        let c = left * Point3::new(0.0, h, 0.03);
+        let (roll, pitch, yaw) = left.rotation.euler_angles();
+        let text = |dx: f64| {
+            let c = c + left.rotation * Vector3::new(dx, 0.0, 0.0);
+            format!(
+                "[scene]\nname = \"t\"\n\
+                 [[objects]]\nname = \"block\"\nshape = \"cylinder\"\nradius_m = {r_out}\n\
+                 inner_radius_m = {r_in}\nlength_m = 0.1\n\
+                 pose = {{ position_m = [{}, {}, {}], rpy_deg = [{}, {}, {}] }}\n",
+                c.x,
+                c.y,
+                c.z,
+                roll.to_degrees(),
+                pitch.to_degrees(),
+                yaw.to_degrees()
+            )
+        };
+        let samples = [
+            with_fingers(&robot, &home, 0.02),
+            closed.clone(),
+            lifted(&robot, &closed),
+        ];
+        let scene = parse(&text(0.0));
+        let judge = GraspJudge::new(&robot, &scene, JudgeParams::default()).unwrap();
+        let v = judge.judge(judge.label_of("block").unwrap(), &samples);
+        assert!(v.success, "{v:?}");
+        assert!(!v.single_contact_success, "{v:?}");
+        assert_eq!(v.contact_angles_deg[0].len(), 2, "{v:?}");
+        for a in &v.contact_angles_deg[0] {
+            assert!((a - 29.2).abs() < 1.5, "{v:?}");
+        }
+        assert!(v.normal_angle_deg[0].unwrap() > 25.0, "{v:?}");
+        // The outer finger on the convex outside: one contact, on the axis.
+        assert_eq!(v.contact_angles_deg[1].len(), 1, "{v:?}");
+        assert!(v.normal_angle_deg[1].unwrap() < 1.0, "{v:?}");
+        // Shifted 4 mm along the face's width: one edge 2.7 mm deeper than the other, so
+        // the face rests on that edge alone, whose normal is out of the cone.
+        let scene = parse(&text(0.004));
+        let judge = GraspJudge::new(&robot, &scene, JudgeParams::default()).unwrap();
+        let v = judge.judge(judge.label_of("block").unwrap(), &samples);
+        assert_eq!(v.contact_angles_deg[0].len(), 1, "{v:?}");
+        assert!(
+            v.failures
+                .iter()
+                .any(|f| f.starts_with("finger 0") && f.contains("off the closing axis")),
+            "{v:?}"
+        );
+    }
+
+    #[test]
+    fn the_friction_hull_holds_a_push_between_cones_not_beside_them() {
+        let d = Vector3::z();
+        let tilt = |deg: f64, axis: Vector3<f64>| {
+            nalgebra::UnitQuaternion::from_axis_angle(
+                &nalgebra::Unit::new_normalize(axis),
+                deg.to_radians(),
+            ) * d
+        };
+        let cone = 20f64.to_radians();
+        assert!(in_friction_hull(&d, &[tilt(15.0, Vector3::x())], cone));
+        assert!(!in_friction_hull(&d, &[tilt(25.0, Vector3::x())], cone));
+        // Two contacts on either side, each out of its cone: together they hold.
+        let pair = [tilt(35.0, Vector3::x()), tilt(-35.0, Vector3::x())];
+        assert!(in_friction_hull(&d, &pair, cone));
+        // Both on the same side: no.
+        let same = [tilt(25.0, Vector3::x()), tilt(40.0, Vector3::x())];
+        assert!(!in_friction_hull(&d, &same, cone));
+        // Three around the push, 30 deg out: held.
+        let ring = [
+            tilt(30.0, Vector3::x()),
+            tilt(30.0, Vector3::y()),
+            tilt(-30.0, Vector3::x()),
+        ];
+        assert!(in_friction_hull(&d, &ring, cone));
+        // The pair at +-35 deg about x holds pushes tilted out of its plane (about y) only as
+        // far as its cones reach: about 24 deg.
+        assert!(in_friction_hull(&tilt(20.0, Vector3::y()), &pair, cone));
+        assert!(!in_friction_hull(&tilt(30.0, Vector3::y()), &pair, cone));
     }
 
     #[test]
