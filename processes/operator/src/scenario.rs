@@ -57,6 +57,9 @@ pub struct Outcome {
     pub detail: String,
     /// The ground-truth judgement (absent when nothing was executed).
     pub verdict: Option<Verdict>,
+    /// Drive stops latched while the pipeline started, cleared with `reset` before the
+    /// mission (see `wait_healthy`).
+    pub arm_resets: u32,
     /// How far the measured TCP ended, with the fingers closed, from where the executed
     /// candidate put it, mm (tracking and planning error; absent when nothing was executed).
     pub tcp_error_mm: Option<f64>,
@@ -423,11 +426,16 @@ pub(crate) fn start_instance(o: &InstanceOptions<'_>) -> anyhow::Result<Instance
 
 /// Waits until every process reports `running` to the operator (a first build of the
 /// process binaries can take minutes: progress is shown as long as the supervisor lives).
-pub(crate) fn wait_healthy(inst: &Instance, stage: Duration) -> anyhow::Result<()> {
+/// A drive stop the arm driver latched while the pipeline started (its heartbeat watch on a
+/// busy machine) is what an operator clears with `reset`: so does this, twice at most, 5 s
+/// apart, and says so. Returns the resets sent.
+pub(crate) fn wait_healthy(inst: &Instance, stage: Duration) -> anyhow::Result<u32> {
+    const MAX_RESETS: u32 = 2;
     let (addr, log) = (inst.addr, &inst.log);
     let started = Instant::now();
     let mut next_note = started + Duration::from_secs(15);
     let mut api_up: Option<Instant> = None;
+    let (mut resets, mut last_reset) = (0u32, None::<Instant>);
     loop {
         interrupted()?;
         if let Ok(v) = status(addr) {
@@ -436,6 +444,22 @@ pub(crate) fn wait_healthy(inst: &Instance, stage: Duration) -> anyhow::Result<(
             if health.len() >= 8 && health.iter().all(|p| p["state"] == "running") {
                 break;
             }
+            let arm_faulted = health
+                .iter()
+                .find(|p| p["name"] == "arm_driver" && p["state"] == "faulted");
+            if let Some(arm) = arm_faulted
+                && resets < MAX_RESETS
+                && v["procedure"]["phase"] == "idle"
+                && last_reset.is_none_or(|t| t.elapsed() > Duration::from_secs(5))
+            {
+                resets += 1;
+                last_reset = Some(Instant::now());
+                eprintln!(
+                    "{}: WARNING: the arm driver is faulted at start ({}): reset {resets} of {MAX_RESETS}",
+                    inst.tag, arm["detail"]
+                );
+                command(addr, &CommandRequest::Reset)?;
+            }
             if up.elapsed() > stage {
                 let bad: Vec<String> = health
                     .iter()
@@ -443,7 +467,7 @@ pub(crate) fn wait_healthy(inst: &Instance, stage: Duration) -> anyhow::Result<(
                     .map(|p| format!("{} {} ({})", p["name"], p["state"], p["detail"]))
                     .collect();
                 bail!(
-                    "the pipeline is not healthy {} s after start: {}; see {}",
+                    "the pipeline is not healthy {} s after start ({resets} arm resets): {}; see {}",
                     stage.as_secs(),
                     bad.join("; "),
                     log.display()
@@ -471,7 +495,7 @@ pub(crate) fn wait_healthy(inst: &Instance, stage: Duration) -> anyhow::Result<(
         inst.tag,
         started.elapsed().as_secs_f64()
     );
-    Ok(())
+    Ok(resets)
 }
 
 /// Runs one scenario (see the module docs).
@@ -613,11 +637,12 @@ fn run_pipeline(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result
         detail: String::new(),
         verdict: None,
         tcp_error_mm: None,
+        arm_resets: 0,
         recordings: recordings.display().to_string(),
         pipeline: format!("scenario-{}", inst.tag),
         recording: None,
     };
-    wait_healthy(&inst, stage)?;
+    outcome.arm_resets = wait_healthy(&inst, stage)?;
 
     let pipeline_cfg = transport::LoadedConfig::load(&cfg.join("pipeline.toml"))?;
     let node = transport::create_node(
