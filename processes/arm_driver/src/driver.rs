@@ -289,6 +289,7 @@ pub struct Driver {
     stats: DriverStats,
     events: Vec<String>,
     pending_out: Vec<CanFrame>,
+    rx_backlog_since: Option<Instant>,
 }
 
 impl Driver {
@@ -389,6 +390,7 @@ impl Driver {
             stats: DriverStats::default(),
             events: Vec::new(),
             pending_out: Vec::new(),
+            rx_backlog_since: None,
             settings,
         })
     }
@@ -969,6 +971,18 @@ impl Driver {
                 .all(|n| n.phase != Phase::Started || n.state != Some(State::OperationEnabled))
     }
 
+    /// Whether received frames are still waiting to be read (the loop reads a bounded batch
+    /// per wake-up; after a stall of the loop the drives' answers queue up). While they wait,
+    /// for at most one heartbeat timeout, no heartbeat is declared lost: the one that proves
+    /// the drive alive may be among them.
+    pub fn set_rx_backlog(&mut self, pending: bool, now: Instant) {
+        if pending {
+            self.rx_backlog_since.get_or_insert(now);
+        } else {
+            self.rx_backlog_since = None;
+        }
+    }
+
     /// Timers and the SYNC cycle; appends the frames to send to `out`.
     pub fn poll(&mut self, now: Instant, out: &mut Vec<CanFrame>) {
         out.append(&mut self.pending_out);
@@ -992,7 +1006,14 @@ impl Driver {
                 self.next_sdo(i, 0, now);
             }
         }
-        for ev in self.consumer.check(now) {
+        let backlog = self
+            .rx_backlog_since
+            .is_some_and(|t| now.duration_since(t) < self.heartbeat_timeout);
+        for ev in if backlog {
+            Vec::new()
+        } else {
+            self.consumer.check(now)
+        } {
             if let HeartbeatEvent::Timeout(node) = ev
                 && let Some(i) = self.index_of(node)
             {

@@ -23,6 +23,10 @@ use shared_types::{
 };
 use transport::{Input, Publisher, Runtime};
 
+/// Received frames handled per wake-up at most (7 drives answer each SYNC with one TPDO
+/// each; a stalled loop finds tens of them waiting).
+const RX_BATCH: usize = 64;
+
 const ABOUT: &str = "CANopen (CiA 402) arm driver: brings the drives up, streams trajectories \
 at the SYNC rate, publishes joint states.";
 
@@ -317,9 +321,13 @@ fn main() -> anyhow::Result<()> {
         log.flush_if_due(now);
         let deadline = driver.next_deadline().min(next_heartbeat);
         let mut timeout = deadline.saturating_duration_since(Instant::now());
-        // Handle everything that is pending before the next deadline check.
-        for _ in 0..64 {
+        // Handle everything that is pending before the next deadline check, in batches of
+        // at most RX_BATCH frames; what is left waits for the next wake-up, and meanwhile no
+        // heartbeat counts as lost (it may be waiting too).
+        let mut pending = true;
+        for _ in 0..RX_BATCH {
             let Some(ev) = bus.recv(timeout).context("CAN bus")? else {
+                pending = false;
                 break;
             };
             timeout = Duration::ZERO;
@@ -341,6 +349,7 @@ fn main() -> anyhow::Result<()> {
                 Event::Link(state) => driver.on_link(state == LinkState::Up, now),
             }
         }
+        driver.set_rx_backlog(pending, Instant::now());
     }
     log.flush();
     let (_, detail) = driver.health(Instant::now());

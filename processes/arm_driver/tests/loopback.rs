@@ -500,3 +500,85 @@ fn six_joints_at_1khz_without_missed_cycles() {
     assert_eq!(s.missed_cycles, 0);
     assert!(s.syncs > 1100, "{s:?}");
 }
+
+/// The driver's loop stalls for 90 ms (past the 75 ms heartbeat watch, short of the drives'
+/// 100 ms RPDO time-out) while the drives keep
+/// sending: their heartbeats wait in the receive queue. A driver told that frames are waiting
+/// reads them before it declares a heartbeat lost; one not told quick-stops the arm.
+#[test]
+fn heartbeats_waiting_in_the_receive_queue_are_not_lost() {
+    for told in [true, false] {
+        let mut r = Rig::new(250.0, LimitsSection::default());
+        r.bring_up();
+        // Heartbeats flowing.
+        r.run(Duration::from_millis(300));
+        let (mut queued, mut out) = (Vec::new(), Vec::new());
+        let end = r.t + Duration::from_millis(90);
+        while r.t < end {
+            r.t += Duration::from_micros(100);
+            r.sim.poll(r.t, &mut out);
+            queued.append(&mut out);
+        }
+        assert!(
+            queued
+                .iter()
+                .any(|f| CobKind::of_frame(f) == Some(CobKind::Heartbeat(1))),
+            "a heartbeat was sent during the stall"
+        );
+        // Woken: the timers run first, then the first batch of frames is read.
+        r.driver.set_rx_backlog(told, r.t);
+        r.driver.poll(r.t, &mut out);
+        for f in out.drain(..) {
+            r.sim.on_frame(&f, r.t);
+        }
+        for f in &queued {
+            r.driver.on_frame(f, r.t, 0);
+        }
+        r.driver.set_rx_backlog(false, r.t);
+        r.run(Duration::from_millis(20));
+        let (state, detail) = r.driver.health(r.t);
+        if told {
+            assert_eq!(state, HealthState::Running, "{detail}");
+        } else {
+            assert_eq!(state, HealthState::Faulted, "{detail}");
+            assert!(detail.contains("heartbeat of node 1"), "{detail}");
+        }
+    }
+}
+
+/// A backlog that never clears (a babbling node) defers the heartbeat watch by one timeout
+/// at most: a drive that went silent is still found.
+#[test]
+fn a_lasting_backlog_does_not_hide_a_lost_heartbeat() {
+    let mut r = Rig::new(250.0, LimitsSection::default());
+    r.bring_up();
+    r.sim
+        .apply(FaultCommand::Heartbeat(Target::Node(3), false), r.t);
+    let mut out = Vec::new();
+    let since = r.t;
+    let mut stopped = None;
+    while r.t < since + Duration::from_millis(400) {
+        r.t += Duration::from_micros(100);
+        let now = r.t;
+        r.driver.set_rx_backlog(true, now);
+        r.driver.poll(now, &mut out);
+        for f in out.drain(..) {
+            r.sim.on_frame(&f, now);
+        }
+        r.sim.poll(now, &mut out);
+        for f in out.drain(..) {
+            r.driver.on_frame(&f, now, 0);
+        }
+        if stopped.is_none() && r.driver.health(now).0 == HealthState::Faulted {
+            stopped = Some(now - since);
+        }
+    }
+    let stopped = stopped.expect("the lost heartbeat was found");
+    // The last heartbeat came at most one period before the drop; 75 ms watch + 75 ms of
+    // deferral.
+    assert!(
+        stopped <= Duration::from_millis(200),
+        "found after {stopped:?}"
+    );
+    assert!(r.driver.health(r.t).1.contains("heartbeat of node 3"));
+}
