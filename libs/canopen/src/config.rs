@@ -65,7 +65,7 @@ impl Default for NetworkSection {
         Self {
             bitrate_bps: 1_000_000,
             heartbeat_period_ms: 50,
-            heartbeat_timeout_ms: 75,
+            heartbeat_timeout_ms: 100,
             sdo_timeout_ms: 100,
             quick_stop_option: 6,
         }

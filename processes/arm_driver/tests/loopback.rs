@@ -36,7 +36,10 @@ struct Rig {
 
 impl Rig {
     fn new(rate_hz: f64, limits: LimitsSection) -> Self {
-        let mut net = network();
+        Self::with_network(rate_hz, limits, network())
+    }
+
+    fn with_network(rate_hz: f64, limits: LimitsSection, mut net: Network) -> Self {
         if rate_hz > 250.0 {
             // 7 drives at 1 kHz exceed a 1 Mbit/s bus (the driver refuses that); the
             // simulated bus has no bit rate.
@@ -501,14 +504,21 @@ fn six_joints_at_1khz_without_missed_cycles() {
     assert!(s.syncs > 1100, "{s:?}");
 }
 
+/// A heartbeat watch of 75 ms (1.5 periods), shorter than the drives' 100 ms RPDO time-out.
+fn rig_with_75_ms_watch() -> Rig {
+    let mut net = network();
+    net.settings.heartbeat_timeout_ms = 75;
+    Rig::with_network(250.0, LimitsSection::default(), net)
+}
+
 /// The driver's loop stalls for 90 ms (past the 75 ms heartbeat watch, short of the drives'
-/// 100 ms RPDO time-out) while the drives keep
-/// sending: their heartbeats wait in the receive queue. A driver told that frames are waiting
-/// reads them before it declares a heartbeat lost; one not told quick-stops the arm.
+/// 100 ms RPDO time-out) while the drives keep sending: their heartbeats wait in the receive
+/// queue. A driver told that frames are waiting reads them before it declares a heartbeat
+/// lost; one not told quick-stops the arm.
 #[test]
 fn heartbeats_waiting_in_the_receive_queue_are_not_lost() {
     for told in [true, false] {
-        let mut r = Rig::new(250.0, LimitsSection::default());
+        let mut r = rig_with_75_ms_watch();
         r.bring_up();
         // Heartbeats flowing.
         r.run(Duration::from_millis(300));
@@ -550,7 +560,7 @@ fn heartbeats_waiting_in_the_receive_queue_are_not_lost() {
 /// at most: a drive that went silent is still found.
 #[test]
 fn a_lasting_backlog_does_not_hide_a_lost_heartbeat() {
-    let mut r = Rig::new(250.0, LimitsSection::default());
+    let mut r = rig_with_75_ms_watch();
     r.bring_up();
     r.sim
         .apply(FaultCommand::Heartbeat(Target::Node(3), false), r.t);

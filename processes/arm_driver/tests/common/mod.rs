@@ -149,7 +149,7 @@ fn network_text(opts: &RigOptions) -> String {
     );
     replace(
         text,
-        "heartbeat_timeout_ms = 75",
+        "heartbeat_timeout_ms = 100",
         format!("heartbeat_timeout_ms = {}", 2 * HEARTBEAT_MS),
     )
 }

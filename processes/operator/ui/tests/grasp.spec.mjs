@@ -3,11 +3,12 @@
 // (config/scenes/clutter.toml): playwright-core drives Debian's chromium (software WebGL) and
 // performs the operator's two interactions with the real mouse and keyboard:
 //
-//   1. click the ground in the 3D view under the area of interest, adjust the marker to
-//      [0.6, 0.0, 0.05] m, radius 0.2 m, and press Explore; wait for `segmented`;
-//   2. click the pipe in the 3D map (the segment elongated along y whose centroid is nearest
-//      to [0.6, 0.0, 0.09] m), check it is highlighted with its ranked grasps, press Execute
-//      and wait for `done` (and, when the status reports one, a successful grasp outcome).
+//   1. click the ground in the 3D view under the area of interest, adjust the marker (centre
+//      and radius of the target, TARGETS below) and press Explore; wait for `segmented`;
+//   2. click the target in the 3D map (the rope's free end by default, RG_BROWSER_TARGET=pipe
+//      for the pipe; its segment told by its bounding box), check it is highlighted with its
+//      ranked grasps, press Execute and wait for `done` (and, when the status reports one, a
+//      successful grasp outcome).
 //
 // Clicks go through the UI's own event handlers; `window.rgTest` (src/main.js) only tells the
 // test where on screen a world point or a visible part of a segment is.
@@ -17,7 +18,8 @@
 // Environment: RG_UI_URL (default http://127.0.0.1:8088/), RG_BROWSER_TEST_OUT (screenshots,
 // status and browser log; default <repo>/target/browser-test), CHROMIUM (default
 // /usr/bin/chromium), RG_EXPLORE_TIMEOUT_S (300), RG_CANDIDATES_TIMEOUT_S (120),
-// RG_EXECUTE_TIMEOUT_S (300), RG_HEADED=1 to watch it.
+// RG_EXECUTE_TIMEOUT_S (300), RG_BROWSER_TARGET (rope | pipe; default rope), RG_HEADED=1 to
+// watch it.
 // Exit code 0: the grasp was executed (and succeeded where the status says); 1: otherwise.
 import { chromium } from 'playwright-core';
 import { mkdirSync, writeFileSync, appendFileSync, rmSync } from 'node:fs';
@@ -33,10 +35,37 @@ const EXPLORE_MS = secs('RG_EXPLORE_TIMEOUT_S', 300);
 const CANDIDATES_MS = secs('RG_CANDIDATES_TIMEOUT_S', 120);
 const EXECUTE_MS = secs('RG_EXECUTE_TIMEOUT_S', 300);
 
-// The clutter scene's target: area of interest and the pipe (0.5 m long, lying along y).
-const AOI_CENTER = [0.6, 0.0, 0.05];
-const AOI_RADIUS = 0.2;
-const PIPE_NEAR = [0.6, 0.0, 0.09];
+// The clutter scene's targets (RG_BROWSER_TARGET, default rope): the area of interest, where
+// the object lies and how its map segment is told from the others (by its bounding box).
+const TARGETS = {
+  // The rope's free part (20 mm thick, on the ground, from [0.72, -0.20] to [0.86, -0.31] m;
+  // its middle runs under the pipe, its end beside the right slab): thin, and the segment
+  // nearest to that part.
+  rope: {
+    aoi: [0.76, -0.23, 0.03],
+    radius: 0.12,
+    near: [0.76, -0.23, 0.01],
+    what: 'thin (under 40 mm high), at least 80 mm long, centroid within 0.1 m of [0.76, -0.23, 0.01]',
+    fits: (r) => r.ext[2] <= 0.04 && Math.max(r.ext[0], r.ext[1]) >= 0.08 && r.dist <= 0.1,
+  },
+  // The pipe (0.5 m long, 0.09 m thick, lying 10 degrees off y; the ground cut by the area
+  // is as wide as long): elongated along y. It fills the 100 mm gripper: hard.
+  pipe: {
+    aoi: [0.6, 0.0, 0.05],
+    radius: 0.2,
+    near: [0.6, 0.0, 0.09],
+    what: 'elongated along y, centroid within 0.1 m of [0.6, 0, 0.09]',
+    fits: (r) => r.ext[1] >= 0.3 && r.ext[1] >= 1.5 * r.ext[0] && r.dist <= 0.1,
+  },
+};
+const TARGET_NAME = process.env.RG_BROWSER_TARGET || 'rope';
+const TARGET = TARGETS[TARGET_NAME];
+if (!TARGET) {
+  console.error(`RG_BROWSER_TARGET=${TARGET_NAME}: expected one of ${Object.keys(TARGETS).join(', ')}`);
+  process.exit(2);
+}
+const AOI_CENTER = TARGET.aoi;
+const AOI_RADIUS = TARGET.radius;
 
 mkdirSync(OUT, { recursive: true });
 // What an earlier run left (a stale failure.png beside a new done.png would mislead).
@@ -88,21 +117,19 @@ function failedPhase(s, during) {
 }
 const near = (a, b, tol) => a.every((v, i) => Math.abs(v - b[i]) <= tol);
 
-function pickPipe(segments) {
+function pickTarget(segments) {
   const rows = segments.map((g) => {
     const ext = g.bbox_max.map((v, i) => v - g.bbox_min[i]);
-    const dist = Math.hypot(...g.centroid.map((v, i) => v - PIPE_NEAR[i]));
+    const dist = Math.hypot(...g.centroid.map((v, i) => v - TARGET.near[i]));
     return { id: g.id, voxels: g.voxels, ext, dist, centroid: g.centroid };
   });
   for (const r of rows) {
-    log(`  segment ${String(r.id).padStart(3)}: ${String(r.voxels).padStart(6)} voxels, centroid ${r.centroid.map((v) => v.toFixed(3)).join(', ')}, size ${r.ext.map((v) => v.toFixed(3)).join(' x ')}, ${r.dist.toFixed(3)} m from ${PIPE_NEAR}`);
+    log(`  segment ${String(r.id).padStart(3)}: ${String(r.voxels).padStart(6)} voxels, centroid ${r.centroid.map((v) => v.toFixed(3)).join(', ')}, size ${r.ext.map((v) => v.toFixed(3)).join(' x ')}, ${r.dist.toFixed(3)} m from ${TARGET.near}`);
   }
-  // The pipe: elongated along y (0.5 m long, 0.09 m thick, 10 degrees off y; the ground cut
-  // by the area is as wide as long) and near the expected position; of those the nearest,
-  // then the longest along y.
-  const elongated = rows.filter((r) => r.ext[1] >= 0.3 && r.ext[1] >= 1.5 * r.ext[0] && r.dist <= 0.1);
-  elongated.sort((a, b) => a.dist - b.dist || b.ext[1] - a.ext[1]);
-  return elongated[0] ?? null;
+  // Of the segments that fit, the nearest, then the longest.
+  const fitting = rows.filter(TARGET.fits);
+  fitting.sort((a, b) => a.dist - b.dist || Math.max(...b.ext) - Math.max(...a.ext));
+  return fitting[0] ?? null;
 }
 
 async function screenshot(name) {
@@ -146,7 +173,7 @@ async function main() {
     await waitFor('idle after Reset', 30000, (x) => x.procedure.phase === 'idle');
   }
   // Every process of the pipeline is listed with its health; wait for all to run. A drive
-  // stop latched while the pipeline started (the arm driver's 75 ms heartbeat watch on a
+  // stop latched while the pipeline started (the arm driver's heartbeat watch on a
   // loaded machine) is what an operator clears with Reset: so does the test, twice at most.
   let resets = 0, lastReset = 0, stableSince = null;
   const STABLE_MS = 5000;
@@ -218,34 +245,34 @@ async function main() {
   log(`  UI: ${i.depthFrames} depth images, ${maxViews} view poses, ${i.robotLinks} robot links, ${i.framesRendered} frames rendered`);
   await screenshot('segmented.png');
 
-  // ---- interaction 2: click the pipe, check the grasps, execute ----------------------------
-  log('interaction 2: select the pipe');
-  const pipe = pickPipe(s.segments);
-  if (!pipe) fail('no segment looks like the pipe (elongated along y, near [0.6, 0, 0.09])');
-  log(`  the pipe is segment ${pipe.id}`);
+  // ---- interaction 2: click the target, check the grasps, execute --------------------------
+  log(`interaction 2: select the ${TARGET_NAME}`);
+  const target = pickTarget(s.segments);
+  if (!target) fail(`no segment looks like the ${TARGET_NAME} (${TARGET.what})`);
+  log(`  the ${TARGET_NAME} is segment ${target.id}`);
   let selected = false;
   for (let attempt = 1; attempt <= 3 && !selected; attempt++) {
-    const at = await waitFor(`segment ${pipe.id} in the displayed map`, 30000, async () =>
-      page.evaluate((id) => window.rgTest.screenPositionOf(id), pipe.id));
+    const at = await waitFor(`segment ${target.id} in the displayed map`, 30000, async () =>
+      page.evaluate((id) => window.rgTest.screenPositionOf(id), target.id));
     const before = (await status()).procedure.last_command_id;
     log(`  click at (${at.x.toFixed(1)}, ${at.y.toFixed(1)}) px on ${at.world.map((v) => v.toFixed(3)).join(', ')} m`);
     await page.mouse.click(at.x, at.y);
     const x = await waitFor('the selection', 10000, (y) => y.procedure.last_command_id > before && y.procedure.selected_segment != null && y);
-    selected = x.procedure.selected_segment === pipe.id;
+    selected = x.procedure.selected_segment === target.id;
     if (!selected) log(`  selected segment ${x.procedure.selected_segment} instead (the map changed under the click?); again`);
   }
-  if (!selected) fail(`clicking segment ${pipe.id} did not select it`);
+  if (!selected) fail(`clicking segment ${target.id} did not select it`);
   s = await waitFor('ranked grasps', CANDIDATES_MS, (x) => {
     failedPhase(x, 'grasp detection');
-    if (x.procedure.selected_segment !== pipe.id) fail(`the selection changed to ${x.procedure.selected_segment}`);
+    if (x.procedure.selected_segment !== target.id) fail(`the selection changed to ${x.procedure.selected_segment}`);
     return x.procedure.phase === 'candidates_ready' ? x : null;
   });
-  if (!(s.procedure.candidate_count > 0)) fail(`no valid grasp for the pipe: ${s.procedure.detail}`);
+  if (!(s.procedure.candidate_count > 0)) fail(`no valid grasp for the ${TARGET_NAME}: ${s.procedure.detail}`);
   // Highlighted: the mesh coloured for the selection, its row marked, the grasps drawn.
   await waitFor('the highlight and the grasp glyphs', 5000, async () => {
     const j = await info();
     const row = await page.$eval('#segments tr.sel', (tr) => tr.dataset.id).catch(() => null);
-    return j.meshColouredFor === pipe.id && row === String(pipe.id) && j.graspGlyphs === s.candidates.grasps.length;
+    return j.meshColouredFor === target.id && row === String(target.id) && j.graspGlyphs === s.candidates.grasps.length;
   });
   const rows = await page.$$eval('#graspTable tr', (t) => t.length);
   log(`  ${s.procedure.candidate_count} ranked grasps (best score ${s.candidates.grasps[0].score.toFixed(4)}), ${rows - 1} listed, highlighted`);
