@@ -5,8 +5,8 @@
 //
 //   1. click the ground in the 3D view under the area of interest, adjust the marker (centre
 //      and radius of the target, TARGETS below) and press Explore; wait for `segmented`;
-//   2. click the target in the 3D map (the rope's free end by default, RG_BROWSER_TARGET=pipe
-//      for the pipe; its segment told by its bounding box), check it is highlighted with its
+//   2. click the target in the 3D map (the tape roll by default, RG_BROWSER_TARGET=pipe for
+//      the pipe; its segment told by its bounding box), check it is highlighted with its
 //      ranked grasps, press Execute and wait for `done` (and, when the status reports one, a
 //      successful grasp outcome).
 //
@@ -18,7 +18,7 @@
 // Environment: RG_UI_URL (default http://127.0.0.1:8088/), RG_BROWSER_TEST_OUT (screenshots,
 // status and browser log; default <repo>/target/browser-test), CHROMIUM (default
 // /usr/bin/chromium), RG_EXPLORE_TIMEOUT_S (300), RG_CANDIDATES_TIMEOUT_S (120),
-// RG_EXECUTE_TIMEOUT_S (300), RG_BROWSER_TARGET (rope | pipe; default rope), RG_HEADED=1 to
+// RG_EXECUTE_TIMEOUT_S (300), RG_BROWSER_TARGET (tape_roll | pipe; default tape_roll), RG_HEADED=1 to
 // watch it.
 // Exit code 0: the grasp was executed (and succeeded where the status says); 1: otherwise.
 import { chromium } from 'playwright-core';
@@ -35,18 +35,18 @@ const EXPLORE_MS = secs('RG_EXPLORE_TIMEOUT_S', 300);
 const CANDIDATES_MS = secs('RG_CANDIDATES_TIMEOUT_S', 120);
 const EXECUTE_MS = secs('RG_EXECUTE_TIMEOUT_S', 300);
 
-// The clutter scene's targets (RG_BROWSER_TARGET, default rope): the area of interest, where
+// The clutter scene's targets (RG_BROWSER_TARGET, default tape_roll): the area of interest, where
 // the object lies and how its map segment is told from the others (by its bounding box).
 const TARGETS = {
-  // The rope's free part (20 mm thick, on the ground, from [0.72, -0.20] to [0.86, -0.31] m;
-  // its middle runs under the pipe, its end beside the right slab): thin, and the segment
-  // nearest to that part.
-  rope: {
-    aoi: [0.76, -0.23, 0.03],
+  // The tape roll (a torus: ring 126 mm across, its tube 36 mm thick, on the ground at
+  // [0.76, 0.24] m): the segment of about its size nearest to its centre. Its tube is pinched
+  // with one finger in the ring's hole.
+  tape_roll: {
+    aoi: [0.76, 0.24, 0.03],
     radius: 0.12,
-    near: [0.76, -0.23, 0.01],
-    what: 'thin (under 40 mm high), at least 80 mm long, centroid within 0.1 m of [0.76, -0.23, 0.01]',
-    fits: (r) => r.ext[2] <= 0.04 && Math.max(r.ext[0], r.ext[1]) >= 0.08 && r.dist <= 0.1,
+    near: [0.76, 0.24, 0.018],
+    what: '80-180 mm across in x and y, under 70 mm high, centroid within 0.06 m of [0.76, 0.24, 0.018]',
+    fits: (r) => r.ext[0] >= 0.08 && r.ext[0] <= 0.18 && r.ext[1] >= 0.08 && r.ext[1] <= 0.18 && r.ext[2] <= 0.07 && r.dist <= 0.06,
   },
   // The pipe (0.5 m long, 0.09 m thick, lying 10 degrees off y; the ground cut by the area
   // is as wide as long): elongated along y. It fills the 100 mm gripper: hard.
@@ -58,7 +58,7 @@ const TARGETS = {
     fits: (r) => r.ext[1] >= 0.3 && r.ext[1] >= 1.5 * r.ext[0] && r.dist <= 0.1,
   },
 };
-const TARGET_NAME = process.env.RG_BROWSER_TARGET || 'rope';
+const TARGET_NAME = process.env.RG_BROWSER_TARGET || 'tape_roll';
 const TARGET = TARGETS[TARGET_NAME];
 if (!TARGET) {
   console.error(`RG_BROWSER_TARGET=${TARGET_NAME}: expected one of ${Object.keys(TARGETS).join(', ')}`);
