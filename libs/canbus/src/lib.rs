@@ -18,12 +18,14 @@ use canopen::{CanFrame, ErrorFrame};
 use serde::Deserialize;
 
 mod frame_log;
+mod loop_watch;
 mod socketcan_bus;
 mod virtual_bus;
 
 pub use frame_log::{
     CanFrameLog, LoggedFrame, LoggedFrameExt, MAX_LOGGED_FRAMES, flags as log_flags,
 };
+pub use loop_watch::LoopWatch;
 pub use socketcan_bus::SocketCanBus;
 pub use virtual_bus::{VirtualBus, set_virtual_link, virtual_link_marker};
 

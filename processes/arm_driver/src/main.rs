@@ -23,6 +23,10 @@ use shared_types::{
 };
 use transport::{Input, Publisher, Runtime};
 
+/// A pass of the loop, or a late wake-up, longer than this is logged with where the time
+/// went (the heartbeat watch is 100 ms; this finds the stalls that trip it).
+const STALL_REPORT: Duration = Duration::from_millis(20);
+
 /// Received frames handled per wake-up at most (7 drives answer each SYNC with one TPDO
 /// each; a stalled loop finds tens of them waiting).
 const RX_BATCH: usize = 64;
@@ -248,8 +252,10 @@ fn main() -> anyhow::Result<()> {
     // of the loop (a 1 kHz cycle wakes it several times).
     let mut next_input = Instant::now();
     let mut out = Vec::new();
+    let mut watch = canbus::LoopWatch::new(STALL_REPORT, Instant::now());
     loop {
         let now = Instant::now();
+        watch.begin(now);
         if transport::shutdown_requested() {
             driver.request_shutdown(now);
         }
@@ -272,6 +278,7 @@ fn main() -> anyhow::Result<()> {
                     Err(e) => tracing::warn!("operator command: {e}"),
                 }
             }
+            watch.mark("pipeline inputs", Instant::now());
         }
         while let Ok((points, r)) = checked.try_recv() {
             match driver.start_trajectory(r, now) {
@@ -283,6 +290,7 @@ fn main() -> anyhow::Result<()> {
             }
         }
         driver.poll(now, &mut out);
+        watch.mark("driver", Instant::now());
         if !out.is_empty() {
             // One batch per wake-up (the cycle's RPDOs and SYNC: one system call).
             let stamp_ns = shared_types::now_ns();
@@ -303,9 +311,11 @@ fn main() -> anyhow::Result<()> {
                     tracing::warn!("{e}");
                 }
             }
+            watch.mark("send", Instant::now());
         }
         if let Some(s) = driver.take_sample() {
             publish_state(&states, &names, &s)?;
+            watch.mark("joint states", Instant::now());
         }
         for e in driver.take_events() {
             tracing::warn!("{e}");
@@ -317,17 +327,27 @@ fn main() -> anyhow::Result<()> {
             rt.heartbeat().context("heartbeat")?;
             trajectories.drain_wakeups();
             operator.drain_wakeups();
+            watch.mark("health", Instant::now());
         }
         log.flush_if_due(now);
+        watch.mark("frame log", Instant::now());
+        if let Some(stall) = watch.end() {
+            tracing::warn!("{stall}");
+        }
         let deadline = driver.next_deadline().min(next_heartbeat);
         let mut timeout = deadline.saturating_duration_since(Instant::now());
         // Handle everything that is pending before the next deadline check, in batches of
         // at most RX_BATCH frames; what is left waits for the next wake-up, and meanwhile no
         // heartbeat counts as lost (it may be waiting too).
         let mut pending = true;
-        for _ in 0..RX_BATCH {
+        for i in 0..RX_BATCH {
             let Some(ev) = bus.recv(timeout).context("CAN bus")? else {
                 pending = false;
+                if i == 0
+                    && let Some(stall) = watch.woke(deadline, Instant::now())
+                {
+                    tracing::warn!("{stall}");
+                }
                 break;
             };
             timeout = Duration::ZERO;

@@ -59,6 +59,10 @@ struct Args {
     faults: Vec<(u64, FaultCommand)>,
 }
 
+/// A pass of the loop, or a late wake-up, longer than this is logged with where the time
+/// went (the arm driver's heartbeat watch is 100 ms; this finds the stalls that trip it).
+const STALL_REPORT: Duration = Duration::from_millis(20);
+
 /// How often the control socket is read (and the longest wait of the loop).
 const CONTROL_POLL: Duration = Duration::from_millis(5);
 
@@ -165,15 +169,19 @@ fn main() -> anyhow::Result<()> {
     let mut next_control = Instant::now();
     let mut out = Vec::new();
     let mut tx_errors = 0u64;
+    let mut watch = canbus::LoopWatch::new(STALL_REPORT, Instant::now());
     while !transport::shutdown_requested() {
         let now = Instant::now();
+        watch.begin(now);
         if let Some(c) = &control
             && now >= next_control
         {
             next_control = now + CONTROL_POLL;
             c.poll(&mut sim, now);
+            watch.mark("control socket", Instant::now());
         }
         sim.poll(now, &mut out);
+        watch.mark("drives", Instant::now());
         if !out.is_empty() {
             // The answers of every drive to one SYNC leave in one batch.
             for f in out.drain(..) {
@@ -184,6 +192,7 @@ fn main() -> anyhow::Result<()> {
             if bus.flush().is_err() {
                 tx_errors += 1;
             }
+            watch.mark("send", Instant::now());
         }
         if now >= next_heartbeat {
             next_heartbeat = now + heartbeat_period;
@@ -205,6 +214,10 @@ fn main() -> anyhow::Result<()> {
                 ),
             );
             rt.heartbeat().context("heartbeat")?;
+            watch.mark("health", Instant::now());
+        }
+        if let Some(stall) = watch.end() {
+            tracing::warn!("{stall}");
         }
         let mut deadline = sim
             .next_deadline()
@@ -217,12 +230,19 @@ fn main() -> anyhow::Result<()> {
         // Everything pending in one go: a SYNC cycle's RPDOs and SYNC are handled before
         // the drives' answers are sent (one batch).
         let mut timeout = deadline.saturating_duration_since(Instant::now());
-        for _ in 0..64 {
+        for i in 0..64 {
             match bus.recv(timeout) {
                 Ok(Some(Event::Frame { frame, .. })) => sim.on_frame(&frame, Instant::now()),
                 Ok(Some(Event::Error { error, .. })) => tracing::debug!("{error}"),
                 Ok(Some(Event::Link(state))) => tracing::warn!("link {state:?}"),
-                Ok(None) => break,
+                Ok(None) => {
+                    if i == 0
+                        && let Some(stall) = watch.woke(deadline, Instant::now())
+                    {
+                        tracing::warn!("{stall}");
+                    }
+                    break;
+                }
                 Err(e) => bail!("CAN bus: {e}"),
             }
             timeout = Duration::ZERO;
