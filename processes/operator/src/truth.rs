@@ -624,6 +624,26 @@ mod tests {
         Scene::from_toml_str(text, Path::new("t.toml")).unwrap()
     }
 
+    /// A scene of one object called `block` (`shape` holds its shape keys) at `centre`, turned
+    /// by `rotation` (robot base frame = world).
+    fn one_block(
+        shape: &str,
+        centre: &Point3<f64>,
+        rotation: &nalgebra::UnitQuaternion<f64>,
+    ) -> Scene {
+        let (roll, pitch, yaw) = rotation.euler_angles();
+        parse(&format!(
+            "[scene]\nname = \"t\"\n[[objects]]\nname = \"block\"\n{shape}\n\
+             pose = {{ position_m = [{}, {}, {}], rpy_deg = [{}, {}, {}] }}\n",
+            centre.x,
+            centre.y,
+            centre.z,
+            roll.to_degrees(),
+            pitch.to_degrees(),
+            yaw.to_degrees()
+        ))
+    }
+
     /// [`scene_around`]'s file; `extra` is a box `extra_size` at the block's centre.
     fn scene_text(robot: &Robot, q: &[f64], width: f64, turn_deg: f64, extra: &str) -> String {
         let poses = robot.forward_kinematics(q).unwrap();
@@ -758,18 +778,11 @@ mod tests {
         let (thickness, depth) = (0.006, 0.004);
         let c = face - to_finger * (thickness / 2.0 - depth);
         let hand = poses[robot.link_index("gripper_base_link").unwrap()].rotation;
-        let (roll, pitch, yaw) = hand.euler_angles();
-        let scene = parse(&format!(
-            "[scene]\nname = \"t\"\n\
-             [[objects]]\nname = \"block\"\nshape = \"box\"\nsize_m = [0.04, {thickness}, 0.1]\n\
-             pose = {{ position_m = [{}, {}, {}], rpy_deg = [{}, {}, {}] }}\n",
-            c.x,
-            c.y,
-            c.z,
-            roll.to_degrees(),
-            pitch.to_degrees(),
-            yaw.to_degrees()
-        ));
+        let scene = one_block(
+            &format!("shape = \"box\"\nsize_m = [0.04, {thickness}, 0.1]"),
+            &c,
+            &hand,
+        );
         let judge = GraspJudge::new(&robot, &scene, JudgeParams::default()).unwrap();
         let v = judge.judge(
             judge.label_of("block").unwrap(),
@@ -798,20 +811,13 @@ mod tests {
         // 2.1 mm clear of it.
         let (r_in, r_out, h) = (0.020, 0.026, (0.0205f64.powi(2) - 0.01f64.powi(2)).sqrt());
         let c = left * Point3::new(0.0, h, 0.03);
-        let (roll, pitch, yaw) = left.rotation.euler_angles();
-        let text = |dx: f64| {
-            let c = c + left.rotation * Vector3::new(dx, 0.0, 0.0);
-            format!(
-                "[scene]\nname = \"t\"\n\
-                 [[objects]]\nname = \"block\"\nshape = \"cylinder\"\nradius_m = {r_out}\n\
-                 inner_radius_m = {r_in}\nlength_m = 0.1\n\
-                 pose = {{ position_m = [{}, {}, {}], rpy_deg = [{}, {}, {}] }}\n",
-                c.x,
-                c.y,
-                c.z,
-                roll.to_degrees(),
-                pitch.to_degrees(),
-                yaw.to_degrees()
+        let pipe = |dx: f64| {
+            one_block(
+                &format!(
+                    "shape = \"cylinder\"\nradius_m = {r_out}\ninner_radius_m = {r_in}\nlength_m = 0.1"
+                ),
+                &(c + left.rotation * Vector3::new(dx, 0.0, 0.0)),
+                &left.rotation,
             )
         };
         let samples = [
@@ -819,7 +825,7 @@ mod tests {
             closed.clone(),
             lifted(&robot, &closed),
         ];
-        let scene = parse(&text(0.0));
+        let scene = pipe(0.0);
         let judge = GraspJudge::new(&robot, &scene, JudgeParams::default()).unwrap();
         let v = judge.judge(judge.label_of("block").unwrap(), &samples);
         assert!(v.success, "{v:?}");
@@ -834,7 +840,7 @@ mod tests {
         assert!(v.normal_angle_deg[1].unwrap() < 1.0, "{v:?}");
         // Shifted 4 mm along the face's width: one edge 2.7 mm deeper than the other, so
         // the face rests on that edge alone, whose normal is out of the cone.
-        let scene = parse(&text(0.004));
+        let scene = pipe(0.004);
         let judge = GraspJudge::new(&robot, &scene, JudgeParams::default()).unwrap();
         let v = judge.judge(judge.label_of("block").unwrap(), &samples);
         assert_eq!(v.contact_angles_deg[0].len(), 1, "{v:?}");
