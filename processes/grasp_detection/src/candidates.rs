@@ -20,13 +20,18 @@
 //! it would reach another object's point there (it would grasp that too); the contact regions
 //! (points of the segment within `contact_band` of each finger's contact) do not each hold
 //! `min_viable` points whose normal lies inside the friction cone about the closing axis
-//! (unsigned: `|n · closing| ≥ cos(cone)`, since a single view gives no reliable inside/outside).
+//! (unsigned: `|n · closing| ≥ cos(cone)`, since a single view gives no reliable inside/outside);
+//! a finger's push is not held by the friction cones (less the margin) at the points where its
+//! flat face first touches, those within `touch_depth` of the extreme
+//! ([`crate::contact::in_friction_hull`]: a face on a concave wall rests on its two edges and
+//! holds when they lie on either side, one beside a rounding rests on the rounding).
 
 use nalgebra::{Point3, Vector3};
 use rand::SeedableRng;
 use rand::seq::index::sample;
 
 use crate::cloud::{Grid, NormalOrientation, local_frame, oriented_normals, voxelize};
+use crate::contact::in_friction_hull;
 use crate::hand::{DetectParams, HandGeometry};
 use crate::quality::GraspScorer;
 
@@ -337,6 +342,10 @@ pub fn detect_oriented(
         .cos();
     let half_h = hand.hand_height / 2.0;
     let preshape = params.preshape_margin > 0.0;
+    let touch_cone = (params.friction_cone_deg - params.contact_cone_margin_deg)
+        .max(0.0)
+        .to_radians();
+    let mut touch: [Vec<Vector3<f64>>; 2] = [Vec::new(), Vec::new()];
 
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(params.seed);
     let n_samples = params.num_samples.min(seg.len());
@@ -661,6 +670,28 @@ pub fn detect_oriented(
                     }
                 }
                 if viable[0] < params.min_viable || viable[1] < params.min_viable {
+                    stats.rejected_not_antipodal += 1;
+                    continue;
+                }
+                // Where each flat face first touches (within `touch_depth` of the extreme):
+                // its push must be held by the friction cones there, unsigned normals turned
+                // toward the finger (the judge of the simulation reads a contact the same way).
+                let to_finger = [-closing, closing];
+                for t in &mut touch {
+                    t.clear();
+                }
+                for q in band_points() {
+                    let side = if q.y <= ymin + params.touch_depth {
+                        0
+                    } else if q.y >= ymax - params.touch_depth {
+                        1
+                    } else {
+                        continue;
+                    };
+                    let n = normals[q.idx as usize];
+                    touch[side].push(if n.dot(&to_finger[side]) < 0.0 { -n } else { n });
+                }
+                if !(0..2).all(|k| in_friction_hull(&to_finger[k], &touch[k], touch_cone)) {
                     stats.rejected_not_antipodal += 1;
                     continue;
                 }

@@ -110,6 +110,11 @@ pub struct DetectParams {
     pub contact_band: f64,
     /// The contact point of each side must lie this far inside the friction cone, degrees.
     pub contact_cone_margin_deg: f64,
+    /// Where each flat finger first touches: the contact region's points within this of
+    /// its extreme along the closing axis, m. The finger's push must lie in the friction
+    /// cones (less the margin) about their normals (`contact::in_friction_hull`): a face
+    /// beside a rounding rests on the rounding, one on a concave wall on its two edges.
+    pub touch_depth: f64,
     /// Smallest object width between the contacts, m.
     pub min_aperture: f64,
     /// Clearance kept between the hand and scene points, m. At least half the voxel diagonal
@@ -141,6 +146,7 @@ impl Default for DetectParams {
             min_viable: 6,
             contact_band: 0.004,
             contact_cone_margin_deg: 3.0,
+            touch_depth: 0.0015,
             min_aperture: 0.002,
             clearance: 0.004,
             own_radius: 0.006,
@@ -156,13 +162,14 @@ impl DetectParams {
         if !(self.voxel_size > 0.0
             && self.nn_radius > 0.0
             && self.contact_band > 0.0
+            && self.touch_depth >= 0.0
             && self.clearance >= 0.0
             && self.own_radius >= 0.0
             && self.preshape_margin >= 0.0)
         {
             return Err(
                 "voxel_size, nn_radius and contact_band must be positive, clearance, \
-                 own_radius and preshape_margin non-negative"
+                 own_radius, preshape_margin and touch_depth non-negative"
                     .into(),
             );
         }

@@ -21,6 +21,7 @@ pub mod candidates;
 pub mod classifier;
 pub mod cloud;
 pub mod config;
+pub mod contact;
 pub mod dump;
 pub mod grasp_image;
 pub mod grasp_set;
