@@ -1,19 +1,26 @@
 //! Helpers shared by the fuzz targets: a scratch folder for the parsers that read files.
 //!
 //! Parsers that only take a path (PNG readers, folder readers, MCAP info/repair) get the
-//! fuzz input written to a file in a per-process scratch folder (under `/dev/shm` when it
-//! exists, so that no input touches the disk).
+//! fuzz input written to a file in a per-process scratch folder: under `$RG_FUZZ_SCRATCH`
+//! when set (`.ci/fuzz-smoke` and `fuzz/run-long` point it at a folder of their own under
+//! `/dev/shm` and remove that folder when they end), else under `/dev/shm` when it exists, so
+//! that no input touches the disk.
 
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-/// The per-process scratch folder (removed when the process exits normally).
+/// The per-process scratch folder. libFuzzer ends the process with `exit`, which drops no
+/// static, so the folder outlives the process: whoever runs the targets removes
+/// `$RG_FUZZ_SCRATCH`.
 pub fn scratch() -> &'static Path {
     static DIR: OnceLock<tempfile::TempDir> = OnceLock::new();
     DIR.get_or_init(|| {
-        let shm = Path::new("/dev/shm");
-        let builder = tempfile::Builder::new().prefix("rg-fuzz-").tempdir_in(shm);
-        builder
+        let parent = std::env::var_os("RG_FUZZ_SCRATCH")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| PathBuf::from("/dev/shm"));
+        tempfile::Builder::new()
+            .prefix("rg-fuzz-")
+            .tempdir_in(&parent)
             .or_else(|_| tempfile::tempdir())
             .expect("a scratch folder")
     })
