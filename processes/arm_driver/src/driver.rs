@@ -1006,14 +1006,16 @@ impl Driver {
                 self.next_sdo(i, 0, now);
             }
         }
+        // While received frames wait (at most one timeout), a heartbeat may be among them.
         let backlog = self
             .rx_backlog_since
             .is_some_and(|t| now.duration_since(t) < self.heartbeat_timeout);
-        for ev in if backlog {
+        let overdue = if backlog {
             Vec::new()
         } else {
             self.consumer.check(now)
-        } {
+        };
+        for ev in overdue {
             if let HeartbeatEvent::Timeout(node) = ev
                 && let Some(i) = self.index_of(node)
             {

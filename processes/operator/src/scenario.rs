@@ -911,13 +911,10 @@ pub fn run_batch(n: usize, seed: u64, s: &Settings) -> anyhow::Result<Batch> {
             }
         }
     }
+    let rate = |k: usize| if n == 0 { 0.0 } else { k as f64 / n as f64 };
     Ok(Batch {
-        success_rate: if n == 0 { 0.0 } else { ok as f64 / n as f64 },
-        single_contact_success_rate: if n == 0 {
-            0.0
-        } else {
-            single as f64 / n as f64
-        },
+        success_rate: rate(ok),
+        single_contact_success_rate: rate(single),
         scenes: n,
         seed,
         scene_dir: dir.display().to_string(),
