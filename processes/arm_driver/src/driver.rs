@@ -1097,9 +1097,16 @@ impl Driver {
         for (j, n) in self.nodes.iter().enumerate() {
             desired[j] = n.setpoint;
         }
-        if running && let Some(a) = &self.active {
+        if running && let Some(a) = &mut self.active {
             let t_s = t.saturating_duration_since(a.start).as_secs_f64();
             a.traj.sample(t_s, &mut desired);
+            // The trajectory's clock counts cycles, not wall time: after a stall of the loop
+            // (`skipped` SYNC slots) the next setpoint continues from this one instead of
+            // racing to catch up, which would leave the drives behind their targets (a
+            // following error) and end the move with a jerk. The move ends that much later.
+            if skipped > 0 {
+                a.start += self.settings.sync_period * skipped.min(u64::from(u32::MAX)) as u32;
+            }
             if t >= a.start && t_s >= a.traj.duration_s() {
                 let id = a.traj.id;
                 self.active = None;

@@ -592,3 +592,88 @@ fn a_lasting_backlog_does_not_hide_a_lost_heartbeat() {
     );
     assert!(r.driver.health(r.t).1.contains("heartbeat of node 3"));
 }
+
+/// The driver's loop stalls for 60 ms in the middle of a move (short of the drives' 100 ms
+/// RPDO time-out): 15 SYNC slots are skipped. The trajectory's clock stops with the loop, so
+/// the setpoints go on from where they were: no step beyond what the trajectory itself asks
+/// (no catch-up at the velocity limit), every drive stays enabled, and the move ends at its
+/// goal that much later.
+#[test]
+fn a_stalled_loop_resumes_the_trajectory_without_catching_up() {
+    let mut r = Rig::new(250.0, LimitsSection::default());
+    r.bring_up();
+    let start = r.positions();
+    let delta = [0.8, -0.5, 0.6, 1.0, -0.8, 1.2, 0.03];
+    let traj = trajectory(12, &start, &delta, 2.0);
+    let since = r.t;
+    r.driver.on_trajectory(&traj, r.t, 0).unwrap();
+    // Into the fastest part of the minimum-jerk move.
+    r.run(Duration::from_millis(900));
+    let (mut queued, mut out) = (Vec::new(), Vec::new());
+    let stall_end = r.t + Duration::from_millis(60);
+    while r.t < stall_end {
+        r.t += Duration::from_micros(100);
+        r.sim.poll(r.t, &mut out);
+        queued.append(&mut out);
+    }
+    for f in &queued {
+        r.driver.on_frame(f, r.t, 0);
+    }
+    let stall_at = r.t;
+    r.run(Duration::from_millis(1300));
+    let (state, detail) = r.driver.health(r.t);
+    assert_eq!(state, HealthState::Running, "{detail}");
+    assert!(
+        r.driver.stats().missed_cycles >= 14,
+        "the stall skipped SYNC slots: {:?}",
+        r.driver.stats()
+    );
+    assert_eq!(
+        r.driver.stats().limited_steps,
+        0,
+        "no setpoint raced at the velocity limit"
+    );
+    // Every step of the targets after the stall is one the trajectory takes itself: at most
+    // its peak speed (1.875 delta / T for a minimum-jerk move) over one period.
+    let net = network();
+    for (j, a) in net.axes.iter().enumerate() {
+        let targets: Vec<f64> = r
+            .sent
+            .iter()
+            .filter(|(t, f)| {
+                *t > stall_at && CobKind::of_frame(f) == Some(CobKind::Rpdo(1, a.node))
+            })
+            .map(|(_, f)| {
+                a.from_counts(i32::from_le_bytes(f.data[2..6].try_into().unwrap()).into())
+            })
+            .collect();
+        let peak = 1.875 * delta[j].abs() / 2.0;
+        let max_step = targets
+            .windows(2)
+            .map(|w| (w[1] - w[0]).abs())
+            .fold(0.0, f64::max);
+        assert!(
+            max_step <= peak * 0.004 * 1.05 + 2.0 / a.counts_per_unit,
+            "{}: step {max_step} after the stall, trajectory peak {}",
+            a.name,
+            peak * 0.004
+        );
+    }
+    let end = r.positions();
+    for j in 0..7 {
+        assert!(
+            (end[j] - (start[j] + delta[j])).abs() < 1e-3,
+            "joint {j}: {} vs {}",
+            end[j],
+            start[j] + delta[j]
+        );
+    }
+    assert!(
+        r.samples
+            .iter()
+            .filter(|(t, _)| *t > since)
+            .all(|(_, s)| s.fault_mask == 0),
+        "no drive faulted"
+    );
+    assert_eq!(r.driver.active_trajectory(), None, "the move ended");
+}
