@@ -107,6 +107,9 @@ fn main() {
     let (mut hit_lp, mut hit_gp) = (0.0, 0.0);
     let mut per_kind = vec![[0.0f64; 3]; header.kinds.len()];
     let mut correct = 0usize;
+    // Scenes whose best candidate the model calls positive (score >= 0.5): how many, and how
+    // many of those best candidates are true positives.
+    let (mut confident, mut confident_hit) = (0usize, 0.0);
     for (s, sc) in scenes.iter().zip(&scores) {
         let q: Vec<f64> = s.candidates.iter().map(|c| c.q_gpd).collect();
         let l: Vec<bool> = s.candidates.iter().map(|c| c.label).collect();
@@ -118,6 +121,10 @@ fn main() {
                 with_pos += 1;
                 hit_lp += a;
                 hit_gp += b;
+            }
+            if sc.iter().copied().fold(f64::NEG_INFINITY, f64::max) >= 0.5 {
+                confident += 1;
+                confident_hit += a;
             }
             let k = &mut per_kind[s.kind as usize];
             k[0] += 1.0;
@@ -160,6 +167,10 @@ fn main() {
     );
     println!(
         "top-1 precision: learned {top1:.3}, geometric {gtop1:.3} (target >= 0.95 and above geometric)"
+    );
+    let confident_top1 = confident_hit / confident.max(1) as f64;
+    println!(
+        "top-1 precision where the best candidate scores >= 0.5: {confident_top1:.3} ({confident} of {counted} scenes)"
     );
     println!(
         "ROC AUC: learned {auc:.4}, geometric {gauc:.4}; learned accuracy at 0.5: {accuracy:.3}"

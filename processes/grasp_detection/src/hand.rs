@@ -9,7 +9,7 @@ use serde::Deserialize;
 /// boxes `finger_width` (along closing) × `hand_depth` (along approach) × `hand_height`
 /// (along the hand axis), their inner faces `outer_diameter - 2 finger_width` apart when open;
 /// the hand base (palm) is behind the fingers.
-#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct HandGeometry {
     /// Finger thickness along the closing direction.
@@ -89,7 +89,7 @@ impl HandGeometry {
 }
 
 /// Parameters of candidate generation (GPD's names where they exist).
-#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Deserialize, serde::Serialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct DetectParams {
     /// Voxel edge of the downsampled cloud, m.

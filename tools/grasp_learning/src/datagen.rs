@@ -48,7 +48,8 @@ pub struct GenConfig {
     pub fused_share: f64,
     /// Hand.
     pub hand: HandGeometry,
-    /// Detection parameters (the sampler's seed is replaced per scene).
+    /// Detection parameters, the pipeline's `[detect]` (the sampler's seed is replaced per
+    /// scene); `preshape_margin` also sets how far the labelled hand opens.
     pub params: DetectParams,
     /// Worker threads.
     pub threads: usize,
@@ -161,10 +162,13 @@ pub fn generate_scene(cfg: &GenConfig, scene: u32, split: u8) -> anyhow::Result<
         friction_cone_deg: params.friction_cone_deg,
         min_viable: params.min_viable,
     };
-    let Ok((mut cands, _)) = detect(&segment, &others, &viewpoint, &cfg.hand, &params, &scorer)
+    let Ok((mut cands, stats)) = detect(&segment, &others, &viewpoint, &cfg.hand, &params, &scorer)
     else {
         return Ok(None);
     };
+    if prof {
+        eprintln!("scene {scene}: {stats:?}");
+    }
     if cands.len() > cfg.max_candidates {
         let keep = sample(&mut rng, cands.len(), cfg.max_candidates).into_vec();
         let mut keep_sorted = keep;
@@ -194,9 +198,11 @@ pub fn generate_scene(cfg: &GenConfig, scene: u32, split: u8) -> anyhow::Result<
     let mut near = Vec::new();
     let mut outcomes = [0usize; 5];
     for c in &mut record.candidates {
+        let opening = crate::truth::opening(&cfg.hand, c.width, cfg.params.preshape_margin);
         let o = truth.label(
             &cfg.hand,
             &c.pose,
+            opening,
             target,
             cfg.params.friction_cone_deg,
             &mut near,
@@ -223,7 +229,8 @@ pub fn generate_scene(cfg: &GenConfig, scene: u32, split: u8) -> anyhow::Result<
     }
     if prof {
         eprintln!(
-            "scene {scene}: {} views, {} segment points, {} candidates, {} truth points; render {:.3} s, detect {:.3} s, label {:.3} s, encode {:.3} s",
+            "scene {scene} ({}, split {split}): {} views, {} segment points, {} candidates (positive, collision, foreign, empty, friction: {outcomes:?}), {} truth points; render {:.3} s, detect {:.3} s, label {:.3} s, encode {:.3} s",
+            crate::scenes::KINDS[spec.target_kind as usize],
             views,
             segment.len(),
             record.candidates.len(),

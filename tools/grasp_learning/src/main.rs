@@ -7,9 +7,10 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
+use grasp_detection::config::GraspConfig;
 use grasp_detection::grasp_image::{IMAGE_LEN, ImageVolume};
 use grasp_detection::grasp_set::{SetHeader, write_set};
-use grasp_detection::hand::{DetectParams, HandGeometry};
+use grasp_detection::hand::DetectParams;
 use grasp_learning::datagen::{self, GenConfig, QUANTUM_M, SAMPLE_META_LEN, SPLITS};
 use grasp_learning::eval::{Metrics, best_threshold, metrics};
 use grasp_learning::scenes::KINDS;
@@ -70,9 +71,17 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
-        /// Where to write the held-out test objects' scenes ("" = nowhere).
+        /// Where to write the held-out test objects' scenes.
         #[arg(long, default_value = "processes/grasp_detection/models/test_set.bin")]
         test_set: PathBuf,
+        /// Do not write the test objects' scenes (a trial data set leaves the committed one).
+        #[arg(long)]
+        no_test_set: bool,
+        /// Grasp detection's config: its `[hand]` and `[detect]` (pre-shape margin included)
+        /// are the sampler's and the labelled hand's, so the data matches what the pipeline
+        /// samples and executes (`--samples` replaces `num_samples`).
+        #[arg(long, default_value = "config/grasp_detection.toml")]
+        config: PathBuf,
     },
     /// Train the CNN on a generated data set and export it.
     ///
@@ -134,11 +143,15 @@ fn try_main() -> anyhow::Result<()> {
             threads,
             out,
             test_set,
+            no_test_set,
+            config,
         } => {
             if objects < 7 || views_per_object == 0 {
                 bail!("need at least 7 objects and one view per object");
             }
-            let hand = HandGeometry::default();
+            let grasp_config = GraspConfig::load(Some(&config))
+                .with_context(|| format!("grasp detection config {}", config.display()))?;
+            let hand = grasp_config.hand;
             let cfg = GenConfig {
                 seed,
                 objects,
@@ -148,7 +161,7 @@ fn try_main() -> anyhow::Result<()> {
                 hand,
                 params: DetectParams {
                     num_samples: samples,
-                    ..DetectParams::default()
+                    ..grasp_config.detect.clone()
                 },
                 threads,
             };
@@ -167,7 +180,8 @@ fn try_main() -> anyhow::Result<()> {
                 std::fs::File::create(out.join("images.u8")).context("images.u8")?,
             );
             let mut meta = Vec::new();
-            let mut per_split = [[0usize; 4]; 3]; // scenes, samples, positives, objects
+            // scenes, samples, positives, scenes with candidates, scenes with a positive
+            let mut per_split = [[0usize; 5]; 3];
             let mut outcomes = [0usize; 5];
             let mut per_kind = vec![[0usize; 2]; KINDS.len()];
             let mut objects_seen = [
@@ -183,6 +197,8 @@ fn try_main() -> anyhow::Result<()> {
                 per_split[sp][1] += s.record.candidates.len();
                 let pos = s.record.candidates.iter().filter(|c| c.label).count();
                 per_split[sp][2] += pos;
+                per_split[sp][3] += usize::from(!s.record.candidates.is_empty());
+                per_split[sp][4] += usize::from(pos > 0);
                 objects_seen[sp].insert(s.record.object);
                 per_kind[s.record.kind as usize][0] += s.record.candidates.len();
                 per_kind[s.record.kind as usize][1] += pos;
@@ -207,6 +223,8 @@ fn try_main() -> anyhow::Result<()> {
                             "samples": s[1],
                             "positives": s[2],
                             "positive_share": s[2] as f64 / s[1].max(1) as f64,
+                            "scenes_with_candidates": s[3],
+                            "scenes_with_positive": s[4],
                         }),
                     )
                 })
@@ -239,6 +257,9 @@ fn try_main() -> anyhow::Result<()> {
                 "kind_names": KINDS,
                 "image_len": IMAGE_LEN,
                 "volume": ImageVolume::for_hand(&hand),
+                "config": config.display().to_string(),
+                "detect": cfg.params,
+                "hand": hand,
                 "voxel_size": cfg.params.voxel_size,
                 "nn_radius": cfg.params.nn_radius,
                 "label_rule": LABEL_RULE,
@@ -249,7 +270,7 @@ fn try_main() -> anyhow::Result<()> {
                 out.join("dataset.json"),
                 serde_json::to_string_pretty(&summary)?,
             )?;
-            if !test_set.as_os_str().is_empty() {
+            if !no_test_set {
                 let header = SetHeader {
                     seed,
                     split: "test".into(),

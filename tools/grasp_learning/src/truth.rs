@@ -2,7 +2,9 @@
 //!
 //! The rule (what "the grasp holds" means here), for a candidate's open hand (the pose
 //! `detect` returns: fingers `hand_depth` long from the palm's inner face along approach,
-//! inner faces `max_aperture` apart, centred on the contacts):
+//! centred on the contacts, inner faces as far apart as the gripper opens for the approach:
+//! [`opening`], the pre-shaped width the motion planner commands, or `max_aperture` for a
+//! hand that always opens fully):
 //!
 //! 1. **No collision**: no point of any object's true surface (densely sampled, 1.5 mm, from
 //!    the same tessellation the camera renders, the hidden sides included) lies inside either
@@ -34,7 +36,19 @@ pub const SURFACE_SPACING: f64 = 0.0015;
 pub const PATCH_BAND: f64 = 0.0015;
 
 /// The rule in one sentence, for manifests and file headers.
-pub const LABEL_RULE: &str = "positive iff, on the true complete surfaces (1.5 mm samples): no surface point inside the open hand's fingers or palm and none of them below the ground; no other object between the fingers; the target between the fingers; each finger's contact patch (1.5 mm band at the extreme along closing) faces it: the direction of its mean outward normal within the 20 deg friction cone of the finger's push and at least a third of its points inside the cone";
+pub const LABEL_RULE: &str = "positive iff, on the true complete surfaces (1.5 mm samples): no surface point inside the open hand's fingers (opened as the planner opens them: the grasp width plus the pre-shape margin on each side) or palm and none of them below the ground; no other object between the fingers; the target between the fingers; each finger's contact patch (1.5 mm band at the extreme along closing) faces it: the direction of its mean outward normal within the 20 deg friction cone of the finger's push and at least a third of its points inside the cone";
+
+/// Distance between the inner finger faces while the hand approaches a grasp `width` wide:
+/// `width + 2 · preshape_margin` as the motion planner opens a pre-shaped gripper (its
+/// `open_margin_m` = 2 · the detector's `preshape_margin`), at most the hand's aperture; a
+/// margin of 0 means the hand opens fully (GPD).
+pub fn opening(hand: &HandGeometry, width: f64, preshape_margin: f64) -> f64 {
+    if preshape_margin > 0.0 {
+        (width + 2.0 * preshape_margin).min(hand.max_aperture())
+    } else {
+        hand.max_aperture()
+    }
+}
 
 /// Why a candidate is negative (or that it is positive).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -116,16 +130,18 @@ impl Truth {
         self.points.is_empty()
     }
 
-    /// The label of a candidate hand on `target` (see the module doc).
+    /// The label of a candidate hand on `target`, its fingers `opening` apart ([`opening`];
+    /// see the module doc).
     pub fn label(
         &self,
         hand: &HandGeometry,
         pose: &HandPose,
+        opening: f64,
         target: u16,
         friction_cone_deg: f64,
         near: &mut Vec<u32>,
     ) -> Outcome {
-        let w = hand.max_aperture();
+        let w = opening;
         let (fw, hd, hh) = (hand.finger_width, hand.hand_depth, hand.hand_height / 2.0);
         let (pd, pw, ph) = (
             hand.palm_depth,
@@ -237,30 +253,53 @@ mod tests {
         let hand = HandGeometry::default();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let mut near = Vec::new();
+        let open = hand.max_aperture();
         let t = Truth::new(&scene(0.04), &mut rng);
         assert!(t.len() > 1000);
         assert_eq!(
-            t.label(&hand, &top_down(0.07), 2, 20.0, &mut near),
+            t.label(&hand, &top_down(0.07), open, 2, 20.0, &mut near),
             Outcome::Positive
         );
         // Too low: the fingertips go below the ground.
         assert_eq!(
-            t.label(&hand, &top_down(0.05), 2, 20.0, &mut near),
+            t.label(&hand, &top_down(0.05), open, 2, 20.0, &mut near),
             Outcome::Collision
         );
         // Too high: nothing between the fingers.
         assert_eq!(
-            t.label(&hand, &top_down(0.12), 2, 20.0, &mut near),
+            t.label(&hand, &top_down(0.12), open, 2, 20.0, &mut near),
             Outcome::Empty
         );
         // Closing along the diagonal of the box's top view: the contacts are edges.
         let mut diag = top_down(0.07);
         diag.closing = Vector3::new(1.0, 1.0, 0.0).normalize();
         diag.hand_axis = diag.approach.cross(&diag.closing);
-        assert_eq!(t.label(&hand, &diag, 2, 20.0, &mut near), Outcome::Friction);
+        assert_eq!(
+            t.label(&hand, &diag, open, 2, 20.0, &mut near),
+            Outcome::Friction
+        );
+        // A neighbour 2 mm beyond the fully open finger's inner face: the fully open hand
+        // lands on it, the pre-shaped one (40 mm box + 10 mm each side) clears it.
+        let text = "[[objects]]\nname = \"ground\"\nshape = \"plane\"\nsupport = true\nextent_m = [1, 1]\n\n[[objects]]\nname = \"box\"\nshape = \"box\"\nsize_m = [0.04, 0.04, 0.05]\npose = { position_m = [0.0, 0.0, 0.025] }\n\n[[objects]]\nname = \"neighbour\"\nshape = \"box\"\nsize_m = [0.03, 0.04, 0.05]\npose = { position_m = [0.067, 0.0, 0.025] }\n";
+        let crowded = Truth::new(
+            &Scene::from_toml_str(text, "t.toml".as_ref()).unwrap(),
+            &mut rng,
+        );
+        assert_eq!(
+            crowded.label(&hand, &top_down(0.07), open, 2, 20.0, &mut near),
+            Outcome::Collision
+        );
+        let shaped = opening(&hand, 0.04, 0.01);
+        assert!((shaped - 0.06).abs() < 1e-12);
+        assert_eq!(opening(&hand, 0.04, 0.0), open);
+        assert_eq!(opening(&hand, 0.095, 0.01), open);
+        assert_eq!(
+            crowded.label(&hand, &top_down(0.07), shaped, 2, 20.0, &mut near),
+            Outcome::Positive
+        );
         let wide = Truth::new(&scene(0.11), &mut rng);
         assert_eq!(
-            wide.label(&hand, &top_down(0.07), 2, 20.0, &mut near),
+            wide.label(&hand, &top_down(0.07), open, 2, 20.0, &mut near),
             Outcome::Collision
         );
     }
