@@ -110,7 +110,12 @@ fn main() {
             pose: *pose,
         });
     }
-    let params = MapParams::default();
+    // The peer's 2 cm truncation on both sides (the pipeline's default is 1 cm: a narrower
+    // band integrates fewer voxels per frame, so this is the harder case for this side).
+    let params = MapParams {
+        truncation_m: 0.02,
+        ..MapParams::default()
+    };
     let mut per_frame = Vec::new();
     let mut per_frame_wall = Vec::new();
     let mut map = None;
