@@ -121,6 +121,39 @@ impl Rig {
         self.sim.drives().iter().map(|d| d.position()).collect()
     }
 
+    /// Target positions of the RPDOs sent to `axis` after `since`, in joint units.
+    fn rpdo_targets(&self, axis: &canopen::config::Axis, since: Instant) -> Vec<f64> {
+        self.sent
+            .iter()
+            .filter(|(t, f)| {
+                *t > since && CobKind::of_frame(f) == Some(CobKind::Rpdo(1, axis.node))
+            })
+            .map(|(_, f)| {
+                axis.from_counts(i32::from_le_bytes(f.data[2..6].try_into().unwrap()).into())
+            })
+            .collect()
+    }
+
+    /// Every joint stands at `start + delta`, and no drive reported a fault after `since`.
+    fn assert_moved_cleanly(&self, start: &[f64], delta: &[f64], since: Instant) {
+        let end = self.positions();
+        for j in 0..start.len() {
+            assert!(
+                (end[j] - (start[j] + delta[j])).abs() < 1e-3,
+                "joint {j}: {} vs {}",
+                end[j],
+                start[j] + delta[j]
+            );
+        }
+        assert!(
+            self.samples
+                .iter()
+                .filter(|(t, _)| *t > since)
+                .all(|(_, s)| s.fault_mask == 0),
+            "a drive faulted"
+        );
+    }
+
     /// RPDO controlwords sent to `node` after `since`.
     fn controlwords(&self, node: u8, since: Instant) -> Vec<(Instant, u16)> {
         self.sent
@@ -187,33 +220,11 @@ fn trajectory_tracking_and_setpoint_steps_within_velocity() {
     let since = r.t;
     r.driver.on_trajectory(&traj, r.t, 0).unwrap();
     r.run(Duration::from_millis(2300));
-    let end = r.positions();
-    for j in 0..7 {
-        assert!(
-            (end[j] - (start[j] + delta[j])).abs() < 1e-3,
-            "joint {j}: {} vs {}",
-            end[j],
-            start[j] + delta[j]
-        );
-    }
-    // While moving, the measured joint states stay close to the plan.
-    assert!(
-        r.samples
-            .iter()
-            .filter(|(t, _)| *t > since)
-            .all(|(_, s)| s.fault_mask == 0)
-    );
+    r.assert_moved_cleanly(&start, &delta, since);
     // No setpoint step beyond max velocity × period.
     let net = network();
     for a in &net.axes {
-        let targets: Vec<f64> = r
-            .sent
-            .iter()
-            .filter(|(t, f)| *t > since && CobKind::of_frame(f) == Some(CobKind::Rpdo(1, a.node)))
-            .map(|(_, f)| {
-                a.from_counts(i32::from_le_bytes(f.data[2..6].try_into().unwrap()).into())
-            })
-            .collect();
+        let targets = r.rpdo_targets(a, since);
         assert!(targets.len() > 500);
         let max_step = targets
             .windows(2)
@@ -637,16 +648,7 @@ fn a_stalled_loop_resumes_the_trajectory_without_catching_up() {
     // its peak speed (1.875 delta / T for a minimum-jerk move) over one period.
     let net = network();
     for (j, a) in net.axes.iter().enumerate() {
-        let targets: Vec<f64> = r
-            .sent
-            .iter()
-            .filter(|(t, f)| {
-                *t > stall_at && CobKind::of_frame(f) == Some(CobKind::Rpdo(1, a.node))
-            })
-            .map(|(_, f)| {
-                a.from_counts(i32::from_le_bytes(f.data[2..6].try_into().unwrap()).into())
-            })
-            .collect();
+        let targets = r.rpdo_targets(a, stall_at);
         let peak = 1.875 * delta[j].abs() / 2.0;
         let max_step = targets
             .windows(2)
@@ -659,21 +661,6 @@ fn a_stalled_loop_resumes_the_trajectory_without_catching_up() {
             peak * 0.004
         );
     }
-    let end = r.positions();
-    for j in 0..7 {
-        assert!(
-            (end[j] - (start[j] + delta[j])).abs() < 1e-3,
-            "joint {j}: {} vs {}",
-            end[j],
-            start[j] + delta[j]
-        );
-    }
-    assert!(
-        r.samples
-            .iter()
-            .filter(|(t, _)| *t > since)
-            .all(|(_, s)| s.fault_mask == 0),
-        "no drive faulted"
-    );
+    r.assert_moved_cleanly(&start, &delta, since);
     assert_eq!(r.driver.active_trajectory(), None, "the move ended");
 }
