@@ -993,6 +993,19 @@ impl BudgetSampler {
 }
 
 /// The `.mcap` files of a folder with their sizes, oldest name first.
+/// Whether `path` ends with the MCAP magic, which a writer appends when it closes the file.
+fn ends_with_mcap_magic(path: &Path) -> bool {
+    use std::io::{Read, Seek, SeekFrom};
+    const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+    let mut tail = [0u8; 8];
+    std::fs::File::open(path)
+        .and_then(|mut f| {
+            f.seek(SeekFrom::End(-8))?;
+            f.read_exact(&mut tail)
+        })
+        .is_ok_and(|()| &tail == MAGIC)
+}
+
 fn mcap_files(dir: &Path) -> Vec<(PathBuf, u64)> {
     let mut v: Vec<(PathBuf, u64)> = std::fs::read_dir(dir)
         .into_iter()
@@ -1444,9 +1457,18 @@ impl Injector<'_> {
     ) -> anyhow::Result<(Option<f64>, Option<f64>, String)> {
         // Recordings rotate every 30 s: wait for a closed one.
         let mut closed = None;
+        // The newest file before the one being written that its writer has finished (the
+        // trailing magic comes last: a copy taken while the rotation still flushes a file
+        // would be unfinished, not damaged; a file of a killed recorder stays unfinished).
         self.wait_until(45.0, |me| {
             let f = mcap_files(&me.rec_dir);
-            closed = (f.len() >= 2).then(|| f[f.len() - 2].0.clone());
+            closed = f
+                .iter()
+                .rev()
+                .skip(1)
+                .map(|(p, _)| p)
+                .find(|p| ends_with_mcap_magic(p))
+                .cloned();
             Ok(closed.is_some())
         })?;
         let Some(src) = closed else {
@@ -1853,6 +1875,22 @@ pub fn print_report(r: &Report) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_recording_counts_as_closed_once_it_ends_with_the_magic() {
+        let dir = std::env::temp_dir().join(format!("rg-soak-magic-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("r.mcap");
+        let mut b = b"\x89MCAP0\r\n".to_vec();
+        b.extend_from_slice(&[0x06, 0xff, 0xff, 0xff]);
+        std::fs::write(&p, &b).unwrap();
+        assert!(!ends_with_mcap_magic(&p), "an unfinished chunk at the end");
+        b.extend_from_slice(b"\x89MCAP0\r\n");
+        std::fs::write(&p, &b).unwrap();
+        assert!(ends_with_mcap_magic(&p));
+        assert!(!ends_with_mcap_magic(&dir.join("missing.mcap")));
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
 
     #[test]
     fn fault_kinds_parse_by_name_and_reject_others() {
