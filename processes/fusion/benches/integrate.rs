@@ -110,8 +110,7 @@ fn main() {
             pose: *pose,
         });
     }
-    // The peer's 2 cm truncation on both sides (the pipeline's default is 1 cm: a narrower
-    // band integrates fewer voxels per frame, so this is the harder case for this side).
+    // The peer's 2 cm truncation on both sides, stated (it is also the default today).
     let params = MapParams {
         truncation_m: 0.02,
         ..MapParams::default()

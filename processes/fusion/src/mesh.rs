@@ -573,9 +573,9 @@ mod tests {
 
     #[test]
     fn sphere_mesh_is_watertight_across_blocks_and_on_the_surface() {
-        // A 2 cm band: with the default 1 cm, 14 views of 200x200 pixels leave pinholes
-        // (15 open edges) where only grazing rays reach the sphere; this test is about the
-        // mesh's topology across blocks, not the band.
+        // A 2 cm band, stated: at 1 cm, 14 views of 200x200 pixels leave pinholes (15 open
+        // edges) where only grazing rays reach the sphere; this test is about the mesh's
+        // topology across blocks, not the band.
         let params = MapParams {
             max_depth_m: 3.0,
             truncation_m: 0.02,

@@ -81,7 +81,7 @@ impl Default for MapParams {
     fn default() -> Self {
         Self {
             voxel_size_m: 0.005,
-            truncation_m: 0.01,
+            truncation_m: 0.02,
             max_weight: 64.0,
             min_depth_m: 0.1,
             max_depth_m: 3.0,
