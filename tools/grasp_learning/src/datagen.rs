@@ -1,6 +1,7 @@
 //! Training data: random scenes ([`crate::scenes`]) seen by camera ingest's simulated D435
 //! (rasteriser + noise model), the target's points as segmentation would deliver them (one
-//! view, or three views concatenated as a stand-in for the fused map), candidates from
+//! view, or three views concatenated as a stand-in for the fused map, spread in azimuth as the
+//! operator's exploration places them: `view_spread_deg` apart), candidates from
 //! grasp_detection's own sampler (`detect`), labels from the true geometry
 //! ([`crate::truth`]), grasp images from [`grasp_detection::grasp_image`].
 //!
@@ -46,6 +47,8 @@ pub struct GenConfig {
     pub max_candidates: usize,
     /// Share of scenes made of three fused views (else one view).
     pub fused_share: f64,
+    /// Azimuth between the fused views, degrees.
+    pub view_spread_deg: f64,
     /// Hand.
     pub hand: HandGeometry,
     /// Detection parameters, the pipeline's `[detect]` (the sampler's seed is replaced per
@@ -124,7 +127,7 @@ pub fn generate_scene(cfg: &GenConfig, scene: u32, split: u8) -> anyhow::Result<
     } else {
         1
     };
-    let eyes = camera_eyes(&mut rng, &spec.target_centre, views);
+    let eyes = camera_eyes(&mut rng, &spec.target_centre, views, cfg.view_spread_deg);
     let mut depth = vec![0u16; camera.pixel_count()];
     let mut labels = vec![0u16; camera.pixel_count()];
     let mut segment = Vec::new();

@@ -51,7 +51,7 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Distinct objects.
-        #[arg(long, default_value_t = 500)]
+        #[arg(long, default_value_t = 1000)]
         objects: usize,
         /// Scenes per object (other pose, clutter and views).
         #[arg(long, default_value_t = 2)]
@@ -62,9 +62,15 @@ enum Command {
         /// Samples of the candidate sampler per scene (the pipeline uses 500).
         #[arg(long, default_value_t = 250)]
         samples: usize,
-        /// Share of scenes fused from three views.
-        #[arg(long, default_value_t = 0.5)]
+        /// Share of scenes fused from three views, else one view. 1: the pipeline detects
+        /// grasps only in a map explored from at least `min_views` (3) view poses.
+        #[arg(long, default_value_t = 1.0)]
         fused_share: f64,
+        /// Azimuth between the fused views, degrees. 70: the operator's next-best-view
+        /// exploration of the clutter scene took its three views over 117-138 degrees of
+        /// azimuth (`operator coverage --views 3 --candidates 10`); 40 was the old default.
+        #[arg(long, default_value_t = 70.0)]
+        view_spread_deg: f64,
         /// Worker threads.
         #[arg(long, default_value_t = 2)]
         threads: usize,
@@ -140,6 +146,7 @@ fn try_main() -> anyhow::Result<()> {
             max_candidates,
             samples,
             fused_share,
+            view_spread_deg,
             threads,
             out,
             test_set,
@@ -158,6 +165,7 @@ fn try_main() -> anyhow::Result<()> {
                 views_per_object,
                 max_candidates,
                 fused_share,
+                view_spread_deg,
                 hand,
                 params: DetectParams {
                     num_samples: samples,
@@ -248,6 +256,7 @@ fn try_main() -> anyhow::Result<()> {
                 "max_candidates": max_candidates,
                 "num_samples": samples,
                 "fused_share": fused_share,
+                "view_spread_deg": view_spread_deg,
                 "samples": total,
                 "positives": positives,
                 "positive_share": positives as f64 / total.max(1) as f64,

@@ -268,13 +268,24 @@ pub fn random_scene(object_rng: &mut impl Rng, rng: &mut impl Rng, name: &str) -
     }
 }
 
-/// Camera positions looking at `target` from `views` directions around a random azimuth
-/// (spread 40° apart), 0.35–0.65 m away, 35–80° above the horizon.
-pub fn camera_eyes(rng: &mut impl Rng, target: &Point3<f64>, views: usize) -> Vec<Point3<f64>> {
+/// Camera positions looking at `target` from `views` directions `spread_deg` apart in azimuth
+/// around a random start (each jittered by up to ±15° when more than one), 0.35–0.65 m away,
+/// 35–80° above the horizon.
+pub fn camera_eyes(
+    rng: &mut impl Rng,
+    target: &Point3<f64>,
+    views: usize,
+    spread_deg: f64,
+) -> Vec<Point3<f64>> {
     let az0: f64 = rng.random_range(0.0..360.0);
     (0..views)
         .map(|i| {
-            let az = (az0 + 40.0 * i as f64 - 20.0 * (views - 1) as f64).to_radians();
+            let jitter = if views > 1 {
+                rng.random_range(-15.0..15.0)
+            } else {
+                0.0
+            };
+            let az = (az0 + spread_deg * i as f64 + jitter).to_radians();
             let el: f64 = rng.random_range(35.0f64..80.0).to_radians();
             let d = rng.random_range(0.35..0.65);
             target + Vector3::new(el.cos() * az.cos(), el.cos() * az.sin(), el.sin()) * d
