@@ -42,6 +42,9 @@ pub struct TsdfSection {
     pub truncation_m: f32,
     /// Cap of the integration weight (a whole number of frames).
     pub max_weight: f32,
+    /// Weight drop-off behind the surface: measurements more than one voxel behind it count
+    /// less, down to 0 at the truncation distance.
+    pub weight_dropoff: bool,
     /// Depths below this are ignored, metres.
     pub min_depth_m: f32,
     /// Depths above this are ignored, metres.
@@ -66,6 +69,7 @@ impl Default for TsdfSection {
             voxel_size_m: m.voxel_size_m,
             truncation_m: m.truncation_m,
             max_weight: m.max_weight,
+            weight_dropoff: m.weight_dropoff,
             min_depth_m: m.min_depth_m,
             max_depth_m: m.max_depth_m,
             allocation_stride: m.allocation_stride,
@@ -297,6 +301,7 @@ impl FusionConfig {
             voxel_size_m: t.voxel_size_m,
             truncation_m: t.truncation_m,
             max_weight: t.max_weight,
+            weight_dropoff: t.weight_dropoff,
             min_depth_m: t.min_depth_m,
             max_depth_m: t.max_depth_m,
             allocation_stride: t.allocation_stride,

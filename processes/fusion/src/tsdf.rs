@@ -16,7 +16,8 @@
 //! 3. **Voxel update.** Each listed block is updated by projecting its voxel centres into the
 //!    depth image (nearest pixel): `sdf = d - z` along the optical axis; voxels with
 //!    `sdf < -τ` (occluded) are skipped, the others take `tsdf = min(sdf, τ)` into a running
-//!    average with weight 1 per frame, capped at `max_weight`. Camera coordinates are carried
+//!    average with weight 1 per frame, or with the drop-off (`weight_dropoff`) 1 down to one
+//!    voxel behind the surface and then linearly less, 0 at `-τ`; capped at `max_weight`. Camera coordinates are carried
 //!    incrementally along each row of 8 voxels, so the inner loop is one division, a few
 //!    multiplications and a depth lookup, over a contiguous 8 KiB block.
 //! 4. **Labels** (when the frame has a label image): voxels of the pass within the label band
@@ -56,6 +57,10 @@ pub struct MapParams {
     pub truncation_m: f32,
     /// Cap of the integration weight (a whole number of frames).
     pub max_weight: f32,
+    /// Weight drop-off behind the surface (as voxblox's): a measurement more than one voxel
+    /// behind the observed surface (`sdf < -voxel`) counts with a weight falling linearly
+    /// from 1 to 0 at `-truncation_m`; off, every measurement weighs 1.
+    pub weight_dropoff: bool,
     /// Depths below this are ignored, metres.
     pub min_depth_m: f32,
     /// Depths above this are ignored, metres.
@@ -83,6 +88,7 @@ impl Default for MapParams {
             voxel_size_m: 0.005,
             truncation_m: 0.02,
             max_weight: 64.0,
+            weight_dropoff: true,
             min_depth_m: 0.1,
             max_depth_m: 3.0,
             allocation_stride: 4,
@@ -332,8 +338,6 @@ pub struct TsdfMap {
     frame_map: Vec<u32>,
     recovery: RecoveryReport,
     crash_in_frame: Option<u64>,
-    /// `1 / (w + 1)` for the whole weights `w = 0..=max_weight`.
-    inv_weight: Vec<f32>,
     /// Blocks handled in the frame of the stamp: `(key, stamp)` per cache line.
     recent: Vec<(u64, u32)>,
     /// `(log2 s, label width)` when the frame's label image is its depth image subsampled by
@@ -383,9 +387,6 @@ impl TsdfMap {
             frame_map: vec![0; 1 << 16],
             recovery,
             crash_in_frame: None,
-            inv_weight: (0..=params.max_weight.max(1.0) as usize)
-                .map(|w| 1.0 / (w as f32 + 1.0))
-                .collect(),
             recent: vec![(crate::hash::EMPTY_KEY, 0); 1 << RECENT_BITS],
             label_shift: None,
             #[cfg(target_arch = "x86_64")]
@@ -1062,7 +1063,10 @@ impl TsdfMap {
         let scale_m = depth.depth_scale_m;
         let (min_d, max_d, max_w) = (p.min_depth_m, p.max_depth_m, p.max_weight);
         let img = depth.depth;
-        let inv_weight = &self.inv_weight;
+        // Drop-off: weight `min(1, (τ + sdf) / (τ - voxel))`, i.e. 1 down to one voxel behind
+        // the surface, 0 at -τ (such voxels are left alone).
+        let dropoff = p.weight_dropoff;
+        let inv_span = 1.0 / (trunc - vs).max(1e-6);
         let voxels = &mut self.pool.block_mut(slot as usize).voxels;
         let mut updated = 0usize;
         let mut surface_changed = false;
@@ -1112,13 +1116,20 @@ impl TsdfMap {
                 }
                 // The measurement of each voxel, side by side: signed distance and validity.
                 let mut sdf = [0.0f32; EDGE];
+                let mut omega = [1.0f32; EDGE];
                 let mut valid = 0u32;
                 for x in 0..EDGE {
                     let d = raws[x] as f32 * scale_m;
                     sdf[x] = d - qz[x];
+                    if dropoff {
+                        omega[x] = ((trunc + sdf[x]) * inv_span).min(1.0);
+                    }
                     let ok = inside[x]
-                        & ((raws[x] != 0) & (sdf[x] >= -trunc) & (d >= min_d) & (d <= max_d))
-                            as u32;
+                        & ((raws[x] != 0)
+                            & (sdf[x] >= -trunc)
+                            & (omega[x] > 0.0)
+                            & (d >= min_d)
+                            & (d <= max_d)) as u32;
                     valid |= ok << x;
                 }
                 // Only the voxels with a measurement, by their bits (no branch per voxel).
@@ -1129,12 +1140,12 @@ impl TsdfMap {
                     let idx = row + x;
                     let vox = &mut voxels[idx];
                     if TSDF {
-                        // Weights are whole numbers (1 per frame, capped at a whole
-                        // max_weight): the running average divides by a table entry.
-                        let (wt, old_t) = (vox.weight, vox.tsdf_m);
-                        let r = inv_weight[(wt as usize).min(inv_weight.len() - 1)];
-                        let new_t = (old_t * wt + sdf.min(trunc)) * r;
-                        let new_w = (wt + 1.0).min(max_w);
+                        // Running average with this measurement's weight `omega` (1 without
+                        // the drop-off), the weight capped at max_weight.
+                        let (wt, old_t, om) = (vox.weight, vox.tsdf_m, omega[x]);
+                        let r = 1.0 / (wt + om);
+                        let new_t = (old_t * wt + om * sdf.min(trunc)) * r;
+                        let new_w = (wt + om).min(max_w);
                         vox.tsdf_m = new_t;
                         vox.weight = new_w;
                         updated += 1;
@@ -1233,9 +1244,8 @@ impl TsdfMap {
         // Natural order -> de-interleaved lane order, and back.
         let perm = _mm256_setr_epi32(0, 2, 4, 6, 1, 3, 5, 7);
         let unperm = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
-        let inv_weight = self.inv_weight.as_ptr();
-        // `(w as usize).min(len - 1)` of the baseline: clamp to [0, len - 1], truncate.
-        let w_top = _mm256_set1_ps((self.inv_weight.len() - 1) as f32);
+        let dropoff = p.weight_dropoff;
+        let inv_span = _mm256_set1_ps(1.0 / (p.truncation_m - vs).max(1e-6));
         let voxels = self
             .pool
             .block_mut(slot as usize)
@@ -1296,7 +1306,16 @@ impl TsdfMap {
                         ),
                     ),
                 );
-                let valid = _mm256_and_ps(ok, measured);
+                // Weight of the measurement (as in the baseline loop); 0 is no measurement.
+                let omega = if dropoff {
+                    _mm256_min_ps(_mm256_mul_ps(_mm256_add_ps(trunc, sdf), inv_span), one)
+                } else {
+                    one
+                };
+                let valid = _mm256_and_ps(
+                    _mm256_and_ps(ok, measured),
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(omega, zero),
+                );
                 let bits = _mm256_movemask_ps(valid) as u32;
                 if bits == 0 {
                     continue;
@@ -1318,14 +1337,17 @@ impl TsdfMap {
                 let old_w = _mm256_castpd_ps(_mm256_unpackhi_pd(a, b));
                 let sdf_p = _mm256_permutevar8x32_ps(sdf, perm);
                 let valid_p = _mm256_permutevar8x32_ps(valid, perm);
-                let wix = _mm256_cvttps_epi32(_mm256_min_ps(_mm256_max_ps(old_w, zero), w_top));
-                // SAFETY: indices in `0..inv_weight.len()` (clamped above).
-                let r = unsafe { _mm256_i32gather_ps::<4>(inv_weight, wix) };
+                let omega_p = _mm256_permutevar8x32_ps(omega, perm);
+                let sum_w = _mm256_add_ps(old_w, omega_p);
+                let r = _mm256_div_ps(one, sum_w);
                 let new_t = _mm256_mul_ps(
-                    _mm256_add_ps(_mm256_mul_ps(old_t, old_w), _mm256_min_ps(sdf_p, trunc)),
+                    _mm256_add_ps(
+                        _mm256_mul_ps(old_t, old_w),
+                        _mm256_mul_ps(omega_p, _mm256_min_ps(sdf_p, trunc)),
+                    ),
                     r,
                 );
-                let new_w = _mm256_min_ps(_mm256_add_ps(old_w, one), max_w);
+                let new_w = _mm256_min_ps(sum_w, max_w);
                 // Whether the block's summary can change (as in the baseline loop).
                 let changes = _mm256_or_ps(
                     _mm256_or_ps(
@@ -1861,6 +1883,26 @@ pub(crate) mod tests {
         assert!((v_before.tsdf_m - 0.0025).abs() < 1e-4, "{v_before:?}");
         assert!((v_after.tsdf_m + 0.0025).abs() < 1e-4, "{v_after:?}");
         assert_eq!(v_after.weight, 1.0);
+        // Drop-off: 17.5 mm behind the wall the measurement weighs (20 - 17.5) / (20 - 5).
+        let z_deep = z_index + 3;
+        let deep = |m: &TsdfMap| {
+            let slot = m.slot_of([0, 0, z_deep.div_euclid(8)]).unwrap() as usize;
+            m.block(slot).voxels[z_deep.rem_euclid(8) as usize * 64]
+        };
+        let v_deep = deep(&map);
+        assert!((v_deep.tsdf_m + 0.0175).abs() < 1e-4, "{v_deep:?}");
+        assert!((v_deep.weight - 2.5 / 15.0).abs() < 1e-5, "{v_deep:?}");
+        let mut flat = TsdfMap::in_memory(
+            MapParams {
+                weight_dropoff: false,
+                ..MapParams::default()
+            },
+            4096,
+        )
+        .unwrap();
+        flat.integrate(&view(&depth, k, Rigid::IDENTITY, 0), None)
+            .unwrap();
+        assert_eq!(deep(&flat).weight, 1.0);
         // Far behind the wall nothing is allocated.
         assert!(map.slot_of([0, 0, (0.6f32 / 0.04) as i32]).is_none());
         // A second identical frame doubles the weights and changes no distance.
@@ -1879,14 +1921,23 @@ pub(crate) mod tests {
     /// holed depth, tilted views, labels read by subsampling and by projection).
     #[test]
     fn simd_and_baseline_voxel_loops_agree() {
+        for weight_dropoff in [true, false] {
+            simd_and_baseline_agree(MapParams {
+                weight_dropoff,
+                ..MapParams::default()
+            });
+        }
+    }
+
+    fn simd_and_baseline_agree(params: MapParams) {
         let k = Pinhole {
             fx: 150.0,
             fy: 150.0,
             cx: 79.5,
             cy: 59.5,
         };
-        let mut a = TsdfMap::in_memory(MapParams::default(), 8192).unwrap();
-        let mut b = TsdfMap::in_memory(MapParams::default(), 8192).unwrap();
+        let mut a = TsdfMap::in_memory(params, 8192).unwrap();
+        let mut b = TsdfMap::in_memory(params, 8192).unwrap();
         #[cfg(target_arch = "x86_64")]
         {
             b.avx2 = false;
