@@ -17,9 +17,10 @@
 //!    depth image (nearest pixel): `sdf = d - z` along the optical axis; voxels with
 //!    `sdf < -τ` (occluded) are skipped, the others take `tsdf = min(sdf, τ)` into a running
 //!    average with weight 1 per frame, or with the drop-off (`weight_dropoff`) 1 down to one
-//!    voxel behind the surface and then linearly less, 0 at `-τ`; capped at `max_weight`. Camera coordinates are carried
-//!    incrementally along each row of 8 voxels, so the inner loop is one division, a few
-//!    multiplications and a depth lookup, over a contiguous 8 KiB block.
+//!    voxel behind the surface and then linearly less, 0 at `-τ`; capped at `max_weight`.
+//!    Camera coordinates are carried incrementally along each row of 8 voxels, so the inner
+//!    loop is two divisions, a few multiplications and a depth lookup, over a contiguous
+//!    8 KiB block.
 //! 4. **Labels** (when the frame has a label image): voxels of the pass within the label band
 //!    that project onto a labelled pixel are recorded with the frame segment they see, and the
 //!    overlaps with their previous labels are counted; [`crate::labels`] matches, propagates

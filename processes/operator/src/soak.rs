@@ -992,7 +992,6 @@ impl BudgetSampler {
     }
 }
 
-/// The `.mcap` files of a folder with their sizes, oldest name first.
 /// Whether `path` ends with the MCAP magic, which a writer appends when it closes the file.
 fn ends_with_mcap_magic(path: &Path) -> bool {
     use std::io::{Read, Seek, SeekFrom};
@@ -1006,6 +1005,7 @@ fn ends_with_mcap_magic(path: &Path) -> bool {
         .is_ok_and(|()| &tail == MAGIC)
 }
 
+/// The `.mcap` files of a folder with their sizes, oldest name first.
 fn mcap_files(dir: &Path) -> Vec<(PathBuf, u64)> {
     let mut v: Vec<(PathBuf, u64)> = std::fs::read_dir(dir)
         .into_iter()

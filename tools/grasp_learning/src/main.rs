@@ -67,8 +67,9 @@ enum Command {
         #[arg(long, default_value_t = 1.0)]
         fused_share: f64,
         /// Azimuth between the fused views, degrees. 70: the operator's next-best-view
-        /// exploration of the clutter scene took its three views over 117-138 degrees of
-        /// azimuth (`operator coverage --views 3 --candidates 10`); 40 was the old default.
+        /// exploration of clutter-scene targets placed its oblique views 117-138 degrees
+        /// apart in azimuth (`operator coverage --views 3 --candidates 10`); 40 was the old
+        /// default.
         #[arg(long, default_value_t = 70.0)]
         view_spread_deg: f64,
         /// Worker threads.
