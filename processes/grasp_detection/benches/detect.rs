@@ -84,6 +84,23 @@ fn main() {
     let hand = HandGeometry::default();
     let home = cfg.home_configuration(&robot).unwrap();
     let view = Point3::new(0.3, 0.0, 0.8);
+    // Three views of the can 120 degrees apart about its axis (as the exploration's oblique
+    // views), for the free-space check of the click path.
+    let camera = camera_ingest::CameraModel::D435_SIM_640X480;
+    let centre = Point3::new(axis.x, axis.y, height / 2.0);
+    let views: Vec<_> = [0.0f64, 120.0, -120.0]
+        .iter()
+        .map(|deg| {
+            let turn = nalgebra::Rotation3::from_axis_angle(&Vector3::z_axis(), deg.to_radians());
+            let eye = centre + turn * (view - centre);
+            grasp_detection::free_space::ViewCamera {
+                world_from_camera: camera_ingest::look_at(&eye, &centre, &Vector3::z())
+                    .expect("camera pose"),
+                intrinsics: [camera.fx, camera.fy, camera.cx, camera.cy],
+                size: [camera.width, camera.height],
+            }
+        })
+        .collect();
     let validator = || {
         GraspValidator::for_robot_config(
             &robot,
@@ -144,6 +161,8 @@ fn main() {
                 plan_check: None,
                 seed: &home,
                 fallback_viewpoint_world: view,
+                free_space: &defaults.free_space,
+                views: &views,
             },
         )
         .unwrap();

@@ -31,6 +31,8 @@ pub struct GraspConfig {
     pub process: ProcessSection,
     /// `[scoring]`: which grasp quality ranks the candidates (learned CNN or geometric).
     pub scoring: crate::classifier::ScoringConfig,
+    /// `[free_space]`: hands kept inside the space the map's views saw free.
+    pub free_space: crate::free_space::FreeSpaceParams,
 }
 
 /// `[robot]`.

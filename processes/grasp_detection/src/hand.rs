@@ -54,6 +54,18 @@ impl HandGeometry {
         self.outer_diameter - 2.0 * self.finger_width
     }
 
+    /// Distance between the inner finger faces while the hand approaches a grasp `width`
+    /// wide: `width + 2 · preshape_margin` as the motion planner opens a pre-shaped gripper
+    /// (its `open_margin_m` = 2 · the detector's `preshape_margin`), at most the aperture; a
+    /// margin of 0 means the hand opens fully (GPD).
+    pub fn approach_opening(&self, width: f64, preshape_margin: f64) -> f64 {
+        if preshape_margin > 0.0 {
+            (width + 2.0 * preshape_margin).min(self.max_aperture())
+        } else {
+            self.max_aperture()
+        }
+    }
+
     /// Checks the numbers make a hand.
     pub fn validate(&self) -> Result<(), String> {
         let all = [

@@ -3,6 +3,7 @@
 //! - [`pcd`]: PCD reader (ASCII, binary, binary_compressed);
 //! - [`cloud`]: downsampling, neighbour grid, normals, local frames;
 //! - [`candidates`]: GPD-style antipodal candidates with collision rejection;
+//! - [`free_space`]: the space the views saw empty, and hands kept inside it;
 //! - [`quality`]: `Q_GPD` behind the [`quality::GraspScorer`] interface;
 //! - [`hand`]: hand geometry and parameters; [`config`]: the typed config file;
 //! - [`support`]: planar supports in the map and the object flank they took;
@@ -23,6 +24,7 @@ pub mod cloud;
 pub mod config;
 pub mod contact;
 pub mod dump;
+pub mod free_space;
 pub mod grasp_image;
 pub mod grasp_set;
 pub mod hand;

@@ -137,7 +137,7 @@ fn select(config: &GraspConfig, input: &Path, json: bool, top: usize) -> anyhow:
     let mut selector = process::Selector::new(config)?;
     let (segment, scene) = (dump.segment_points(), dump.scene_points());
     let r = selector
-        .select(&segment, &scene, &dump.seed)
+        .select(&segment, &scene, &dump.view_cameras(), &dump.seed)
         .with_context(|| format!("detecting grasps on {}", input.display()))?;
     let grasps: Vec<serde_json::Value> = r
         .valid
@@ -181,6 +181,18 @@ fn select(config: &GraspConfig, input: &Path, json: bool, top: usize) -> anyhow:
             r.candidates.len(),
             r.detect_ms
         );
+        let f = &r.free_space;
+        if f.checked > 0 {
+            println!(
+                "free space: {} of {} candidates reach into space none of the {} views saw free",
+                f.unseen, f.checked, f.views
+            );
+        } else {
+            println!(
+                "free space: not checked ({} views; off or none known)",
+                f.views
+            );
+        }
         let j = &r.rejections;
         println!(
             "validation: {} valid; rejected ik {}, limits {}, collision {} (self {}, map {:?}), refused by the planner {}, untried {} ({:.0} ms)",
@@ -212,6 +224,7 @@ fn select(config: &GraspConfig, input: &Path, json: bool, top: usize) -> anyhow:
         "valid": r.valid.len(),
         "detection": r.detect_stats,
         "flank": r.flank,
+        "free_space": r.free_space,
         "plan_check": r.plan_check,
         "rejections": {
             "ik": r.rejections.ik,

@@ -1,11 +1,12 @@
 //! The pipeline process: wires [`grasp_detection::selection`] to iceoryx2.
 //!
-//! Subscribes `operator_commands` (acts on `SelectSegment`; `Reset` forgets the selection) and
-//! `joint_states` (the IK seed), asks fusion's points service for the segment and the scene
-//! around it, publishes `GraspCandidates` on `grasp_candidates` (also when nothing is valid
-//! or the segment cannot be used: `candidate_count = 0` with the rejection counts, so the
-//! operator sees why). The work of a selection runs on a worker thread; the event loop keeps
-//! the heartbeat.
+//! Subscribes `operator_commands` (acts on `SelectSegment`; `Reset` forgets the selection and
+//! the views), `joint_states` (the IK seed) and `depth` (only the camera poses and intrinsics:
+//! the views the map is built from, for the free-space check; fusion integrates every depth
+//! frame), asks fusion's points service for the segment and the scene around it, publishes
+//! `GraspCandidates` on `grasp_candidates` (also when nothing is valid or the segment cannot
+//! be used: `candidate_count = 0` with the rejection counts, so the operator sees why). The
+//! work of a selection runs on a worker thread; the event loop keeps the heartbeat.
 
 use std::time::Duration;
 
@@ -13,6 +14,7 @@ use anyhow::Context;
 use grasp_detection::candidates::DetectError;
 use grasp_detection::config::GraspConfig;
 use grasp_detection::dump::SelectionDump;
+use grasp_detection::free_space::{ViewCamera, ViewSet};
 use grasp_detection::quality::GeometricScorer;
 use grasp_detection::selection::{
     SelectionContext, SelectionResult, fill_message, grasps_for_segment,
@@ -22,7 +24,8 @@ use nalgebra::Point3;
 use robot_model::Robot;
 use shared_types::map_service::{POINTS_WITH_SCENE, PointsRequest, STATUS_OK, SurfacePoint};
 use shared_types::{
-    FrameId, GraspCandidates, HealthState, JointState, OperatorCommand, OperatorCommandKind,
+    DepthFrame, FrameId, GraspCandidates, HealthState, JointState, OperatorCommand,
+    OperatorCommandKind,
 };
 use transport::service::MapClient;
 use transport::{Flow, Runtime};
@@ -31,6 +34,33 @@ use transport::{Flow, Runtime};
 const COMMANDS: &str = "operator_commands";
 const JOINT_STATES: &str = "joint_states";
 const CANDIDATES: &str = "grasp_candidates";
+const DEPTH: &str = "depth";
+
+/// The camera of a depth frame (`None`: its pose or intrinsics are not usable).
+fn view_of(f: &DepthFrame) -> Option<ViewCamera> {
+    let p = &f.world_from_camera;
+    let [x, y, z, w] = p.rotation_xyzw;
+    let q = nalgebra::Quaternion::new(w, x, y, z);
+    let k = &f.intrinsics;
+    let intrinsics = [k.fx, k.fy, k.cx, k.cy];
+    let finite = q
+        .coords
+        .iter()
+        .chain(&p.translation_m)
+        .chain(&intrinsics)
+        .all(|v| v.is_finite());
+    if !finite || q.norm() < 1e-9 || f.width == 0 || f.height == 0 {
+        return None;
+    }
+    Some(ViewCamera {
+        world_from_camera: nalgebra::Isometry3::from_parts(
+            nalgebra::Translation3::from(p.translation_m),
+            nalgebra::UnitQuaternion::from_quaternion(q),
+        ),
+        intrinsics,
+        size: [f.width, f.height],
+    })
+}
 
 /// Joint positions by the robot's joint names from a `JointState` (mimic joints follow their
 /// leader).
@@ -47,6 +77,8 @@ struct Job {
     n_seg: usize,
     points: Vec<SurfacePoint>,
     seed: Vec<f64>,
+    /// The views the map was built from (world frame).
+    views: Vec<ViewCamera>,
 }
 
 /// The worker's answer to a [`Job`].
@@ -77,6 +109,11 @@ pub struct Selector {
 impl Selector {
     /// Loads the robot, the grasp-quality model and the motion planner of `config`.
     pub fn new(config: &GraspConfig) -> anyhow::Result<Self> {
+        config
+            .free_space
+            .validate()
+            .map_err(anyhow::Error::msg)
+            .context("the grasp detection config")?;
         let path = &config.robot.config;
         let (robot, robot_config) = robot_model::load_robot_config(path, &[])
             .with_context(|| format!("loading the robot config {}", path.display()))?;
@@ -123,11 +160,12 @@ impl Selector {
     }
 
     /// Detects, validates and ranks grasps on `segment` among `scene` (world-frame map
-    /// points) with the IK seed `seed`.
+    /// points) seen from `views` (world frame; empty: unknown) with the IK seed `seed`.
     pub fn select(
         &mut self,
         segment: &[SurfacePoint],
         scene: &[SurfacePoint],
+        views: &[ViewCamera],
         seed: &[f64],
     ) -> Result<SelectionResult, DetectError> {
         let c = &self.config;
@@ -147,6 +185,8 @@ impl Selector {
                 plan_check: self.plan_check.as_mut(),
                 seed,
                 fallback_viewpoint_world: world_from_base * Point3::new(0.0, 0.0, 1.0),
+                free_space: &c.free_space,
+                views,
             },
         )
     }
@@ -179,13 +219,14 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                 }
                 let (segment, scene) = job.points.split_at(job.n_seg);
                 if let Some(dir) = &dump_dir {
-                    let dump = SelectionDump::new(job.segment_id, &job.seed, segment, scene);
+                    let dump = SelectionDump::new(job.segment_id, &job.seed, segment, scene)
+                        .with_views(&job.views);
                     match dump.write_into(dir) {
                         Ok(path) => tracing::info!(path = %path.display(), "selection dumped"),
                         Err(e) => tracing::warn!(%e, "could not dump the selection"),
                     }
                 }
-                let result = selector.select(segment, scene, &job.seed);
+                let result = selector.select(segment, scene, &job.views, &job.seed);
                 let done = Done {
                     segment_id: job.segment_id,
                     n_seg: job.n_seg,
@@ -202,6 +243,8 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
     let rt = Runtime::from_env("grasp_detection").context("joining the pipeline")?;
     let commands = rt.subscriber::<OperatorCommand>(COMMANDS)?;
     let joint_states = rt.subscriber::<JointState>(JOINT_STATES)?;
+    let depth = rt.subscriber::<DepthFrame>(DEPTH)?;
+    let mut views = ViewSet::default();
     let out = rt.publisher::<GraspCandidates>(CANDIDATES)?;
     let client = MapClient::new(rt.node(), &rt.config().config)
         .context("opening fusion's points service")?;
@@ -217,11 +260,30 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
     };
 
     rt.run(
-        &[&commands, &joint_states],
+        &[&commands, &joint_states, &depth],
         Some(Duration::from_millis(20)),
         |rt, _wake| {
             if let Some(s) = joint_states.receive_latest()? {
                 update_seed(robot, s.payload(), &mut seed);
+            }
+            while let Some(s) = depth.receive()? {
+                match view_of(s.payload()) {
+                    Some(v) => {
+                        let full = views.dropped();
+                        if views.offer(v, &config.free_space) {
+                            tracing::debug!(views = views.views().len(), "new view");
+                        } else if views.dropped() > full && full == 0 {
+                            tracing::warn!(
+                                max_views = config.free_space.max_views,
+                                "more distinct views than free_space.max_views: later ones are not used"
+                            );
+                        }
+                    }
+                    None => {
+                        tracing::warn!("a depth frame without a usable pose or intrinsics");
+                        rt.count_error();
+                    }
+                }
             }
             while let Some(s) = commands.receive()? {
                 let cmd: OperatorCommand = *s.payload();
@@ -230,6 +292,7 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                     Ok(OperatorCommandKind::SelectSegment) => {}
                     Ok(OperatorCommandKind::Reset) => {
                         latest_selection = None;
+                        views.clear();
                         rt.set_state(HealthState::Running, "");
                         continue;
                     }
@@ -276,6 +339,7 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                         n_seg,
                         points,
                         seed: seed.clone(),
+                        views: views.views().to_vec(),
                     })
                     .map_err(|_| anyhow::anyhow!("the grasp worker thread ended"))?;
             }
@@ -301,9 +365,10 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                     fill_message(segment_id, &result, m);
                 })?;
                 let detail = format!(
-                    "segment {segment_id}: {} points, {} candidates, {} valid ({:.0}+{:.0} ms)",
+                    "segment {segment_id}: {} points, {} candidates ({} unseen dropped), {} valid ({:.0}+{:.0} ms)",
                     done.n_seg,
                     result.candidates.len(),
+                    result.free_space.unseen,
                     result.valid.len(),
                     result.detect_ms,
                     result.validate_ms
@@ -319,6 +384,7 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
                     rejections = ?result.rejections,
                     detection = ?result.detect_stats,
                     flank = ?result.flank,
+                    free_space = ?result.free_space,
                     plan_check = ?result.plan_check,
                     "grasps ranked"
                 );

@@ -8,7 +8,9 @@
 //!    segment ([`crate::support`]).
 //! 3. Antipodal candidates on the segment ([`crate::candidates::detect_oriented`]), the PCA
 //!    normals oriented like the map's outward TSDF normals (an object fused from several
-//!    views has no single viewpoint), every hand checked against the scene's points too.
+//!    views has no single viewpoint), every hand checked against the scene's points too;
+//!    then the hands whose fingers reach into space none of the map's views saw free are
+//!    dropped ([`crate::free_space`]; not when the views are unknown).
 //! 4. Validation and ranking on the robot ([`crate::validate::GraspValidator`]) against the
 //!    whole map (segment and scene), IK seeded from the arm's current joint positions; each
 //!    grasp that passes is planned by the motion planner's library ([`crate::plan_check`])
@@ -24,6 +26,8 @@ use shared_types::{GraspCandidate, GraspCandidates, MAX_GRASP_CANDIDATES, MAX_JO
 use crate::candidates::{Candidate, DetectError, DetectStats, detect_oriented};
 use crate::classifier::Scoring;
 use crate::cloud::NormalOrientation;
+use crate::free_space::{FreeSpaceParams, SeenSpace, ViewCamera};
+use crate::grasp_image::HandPose;
 use crate::hand::{DetectParams, HandGeometry};
 use crate::plan_check::{PlanCheck, PlanCheckStats};
 use crate::quality::GraspScorer;
@@ -45,10 +49,23 @@ pub struct SelectionResult {
     pub flank: FlankStats,
     /// What the motion planner said of the best valid grasps.
     pub plan_check: PlanCheckStats,
+    /// What the free-space check did.
+    pub free_space: FreeSpaceStats,
     /// Candidate generation and scoring time, ms.
     pub detect_ms: f64,
     /// Validation and ranking time, ms.
     pub validate_ms: f64,
+}
+
+/// The free-space check of one selection.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct FreeSpaceStats {
+    /// Views the map was built from.
+    pub views: usize,
+    /// Candidates checked (0: the check did not run: disabled, or no views known).
+    pub checked: usize,
+    /// Candidates dropped: a finger reaches into space no view saw free.
+    pub unseen: usize,
 }
 
 /// What a selection needs besides the map points.
@@ -78,6 +95,11 @@ pub struct SelectionContext<'a, 'r> {
     pub seed: &'a [f64],
     /// Camera position in the world frame, for points without a map normal nearby.
     pub fallback_viewpoint_world: Point3<f64>,
+    /// The free-space check.
+    pub free_space: &'a FreeSpaceParams,
+    /// The camera poses the map was built from (world frame); empty: unknown, no
+    /// free-space check.
+    pub views: &'a [ViewCamera],
 }
 
 fn to_base(base_from_world: &Isometry3<f64>, p: &SurfacePoint) -> (Point3<f64>, Vector3<f64>) {
@@ -120,6 +142,13 @@ pub fn grasps_for_segment(
         ctx.detect,
         ctx.scorer,
     )?;
+    let free_space = drop_unseen(
+        &mut candidates,
+        &seg_points,
+        &scene_points,
+        &base_from_world,
+        &ctx,
+    );
     if matches!(ctx.scoring, Scoring::Learned(_)) {
         limit_diverse(&mut candidates, ctx.max_rescored);
     }
@@ -153,9 +182,48 @@ pub fn grasps_for_segment(
         detect_stats,
         flank,
         plan_check,
+        free_space,
         detect_ms: (t1 - t0).as_secs_f64() * 1e3,
         validate_ms: (t2 - t1).as_secs_f64() * 1e3,
     })
+}
+
+/// Drops the candidates whose open fingers leave the space `ctx.views` saw free (the
+/// segment's and the scene's points as the views' occluders).
+fn drop_unseen(
+    candidates: &mut Vec<Candidate>,
+    seg_points: &[Point3<f64>],
+    scene_points: &[Point3<f64>],
+    base_from_world: &Isometry3<f64>,
+    ctx: &SelectionContext<'_, '_>,
+) -> FreeSpaceStats {
+    let mut stats = FreeSpaceStats {
+        views: ctx.views.len(),
+        ..FreeSpaceStats::default()
+    };
+    if !ctx.free_space.enabled || ctx.views.is_empty() {
+        return stats;
+    }
+    let views: Vec<ViewCamera> = ctx
+        .views
+        .iter()
+        .map(|v| ViewCamera {
+            world_from_camera: base_from_world * v.world_from_camera,
+            ..*v
+        })
+        .collect();
+    let mut all = seg_points.to_vec();
+    all.extend_from_slice(scene_points);
+    let seen = SeenSpace::new(&views, &all, *ctx.free_space);
+    stats.checked = candidates.len();
+    candidates.retain(|c| {
+        let opening = ctx
+            .hand
+            .approach_opening(c.width, ctx.detect.preshape_margin);
+        seen.hand_seen_free(ctx.hand, &HandPose::from(c), opening)
+    });
+    stats.unseen = stats.checked - candidates.len();
+    stats
 }
 
 /// Keeps at most `max` of `candidates` (sorted best first; 0: keep all): each sample's best

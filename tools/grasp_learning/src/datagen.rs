@@ -15,7 +15,10 @@ use anyhow::Context;
 use camera_ingest::{CameraModel, NoiseConfig, Scene, SensorConfig, SimCamera, look_at};
 use grasp_detection::candidates::detect;
 use grasp_detection::cloud::voxelize;
-use grasp_detection::grasp_image::{EncodeScratch, GraspImageEncoder, IMAGE_LEN, ImageVolume};
+use grasp_detection::free_space::{FreeSpaceParams, SeenSpace, ViewCamera};
+use grasp_detection::grasp_image::{
+    EncodeScratch, GraspImageEncoder, HandPose, IMAGE_LEN, ImageVolume,
+};
 use grasp_detection::grasp_set::{LabelledCandidate, SceneRecord};
 use grasp_detection::hand::{DetectParams, HandGeometry};
 use grasp_detection::quality::GeometricScorer;
@@ -49,6 +52,10 @@ pub struct GenConfig {
     pub fused_share: f64,
     /// Azimuth between the fused views, degrees.
     pub view_spread_deg: f64,
+    /// The pipeline's `[free_space]`: with `enabled`, only the hands whose fingers lie in
+    /// space the views saw free are kept ([`grasp_detection::free_space`]), as the pipeline
+    /// keeps them.
+    pub free_space: FreeSpaceParams,
     /// Hand.
     pub hand: HandGeometry,
     /// Detection parameters, the pipeline's `[detect]` (the sampler's seed is replaced per
@@ -133,8 +140,14 @@ pub fn generate_scene(cfg: &GenConfig, scene: u32, split: u8) -> anyhow::Result<
     let mut segment = Vec::new();
     let mut others = Vec::new();
     let crop = spec.target_radius + 0.15;
+    let mut cameras = Vec::with_capacity(eyes.len());
     for (k, eye) in eyes.iter().enumerate() {
         let pose = look_at(eye, &spec.target_centre, &Vector3::z()).context("camera pose")?;
+        cameras.push(ViewCamera {
+            world_from_camera: pose,
+            intrinsics: [camera.fx, camera.fy, camera.cx, camera.cy],
+            size: [camera.width, camera.height],
+        });
         sim.capture(&pose, k as u64, &mut depth, &mut labels)?;
         // Every second pixel in each direction: 1.6 mm spacing at 0.5 m, below the 3 mm voxels
         // that `detect` downsamples to.
@@ -169,6 +182,27 @@ pub fn generate_scene(cfg: &GenConfig, scene: u32, split: u8) -> anyhow::Result<
     else {
         return Ok(None);
     };
+    if cfg.free_space.enabled {
+        let mut all = segment.clone();
+        all.extend_from_slice(&others);
+        let seen = SeenSpace::new(&cameras, &all, cfg.free_space);
+        let before = cands.len();
+        cands.retain(|c| {
+            let opening = cfg
+                .hand
+                .approach_opening(c.width, cfg.params.preshape_margin);
+            seen.hand_seen_free(&cfg.hand, &HandPose::from(c), opening)
+        });
+        if prof {
+            eprintln!(
+                "scene {scene}: {} of {before} hands in seen-free space",
+                cands.len()
+            );
+        }
+        if cands.is_empty() {
+            return Ok(None);
+        }
+    }
     if prof {
         eprintln!("scene {scene}: {stats:?}");
     }
@@ -201,7 +235,9 @@ pub fn generate_scene(cfg: &GenConfig, scene: u32, split: u8) -> anyhow::Result<
     let mut near = Vec::new();
     let mut outcomes = [0usize; 5];
     for c in &mut record.candidates {
-        let opening = crate::truth::opening(&cfg.hand, c.width, cfg.params.preshape_margin);
+        let opening = cfg
+            .hand
+            .approach_opening(c.width, cfg.params.preshape_margin);
         let o = truth.label(
             &cfg.hand,
             &c.pose,

@@ -8,13 +8,14 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use grasp_detection::config::GraspConfig;
+use grasp_detection::free_space::FreeSpaceParams;
 use grasp_detection::grasp_image::{IMAGE_LEN, ImageVolume};
 use grasp_detection::grasp_set::{SetHeader, write_set};
 use grasp_detection::hand::DetectParams;
 use grasp_learning::datagen::{self, GenConfig, QUANTUM_M, SAMPLE_META_LEN, SPLITS};
 use grasp_learning::eval::{Metrics, best_threshold, metrics};
 use grasp_learning::scenes::KINDS;
-use grasp_learning::train::{self, Arch, TrainConfig};
+use grasp_learning::train::{self, Arch, TrainConfig, Weighting};
 use grasp_learning::truth::LABEL_RULE;
 
 /// Learned grasp quality for grasp_detection (issue #10).
@@ -72,6 +73,10 @@ enum Command {
         /// default.
         #[arg(long, default_value_t = 70.0)]
         view_spread_deg: f64,
+        /// Keep the hands whose fingers reach into space no view saw free (by default they
+        /// are dropped when the config's `[free_space] enabled`, as the pipeline drops them).
+        #[arg(long)]
+        keep_unseen: bool,
         /// Worker threads.
         #[arg(long, default_value_t = 2)]
         threads: usize,
@@ -110,6 +115,10 @@ enum Command {
         /// AdamW learning rate (cosine decay over the epochs).
         #[arg(long, default_value_t = 2e-3)]
         lr: f64,
+        /// Loss weights: `scene` gives every training scene the same weight (its candidates
+        /// share it), `candidate` every candidate.
+        #[arg(long, value_enum, default_value_t = Weighting::Candidate)]
+        weighting: Weighting,
         /// Start no epoch after this many minutes.
         #[arg(long, default_value_t = 25.0)]
         max_minutes: f64,
@@ -148,6 +157,7 @@ fn try_main() -> anyhow::Result<()> {
             samples,
             fused_share,
             view_spread_deg,
+            keep_unseen,
             threads,
             out,
             test_set,
@@ -167,6 +177,10 @@ fn try_main() -> anyhow::Result<()> {
                 max_candidates,
                 fused_share,
                 view_spread_deg,
+                free_space: FreeSpaceParams {
+                    enabled: grasp_config.free_space.enabled && !keep_unseen,
+                    ..grasp_config.free_space
+                },
                 hand,
                 params: DetectParams {
                     num_samples: samples,
@@ -258,6 +272,7 @@ fn try_main() -> anyhow::Result<()> {
                 "num_samples": samples,
                 "fused_share": fused_share,
                 "view_spread_deg": view_spread_deg,
+                "free_space": serde_json::to_value(cfg.free_space)?,
                 "samples": total,
                 "positives": positives,
                 "positive_share": positives as f64 / total.max(1) as f64,
@@ -314,6 +329,7 @@ fn try_main() -> anyhow::Result<()> {
             epochs,
             batch,
             lr,
+            weighting,
             max_minutes,
             out,
             manifest,
@@ -355,6 +371,12 @@ fn try_main() -> anyhow::Result<()> {
                 weight_decay: 1e-4,
                 max_minutes,
                 arch: Arch::default(),
+                weighting,
+            };
+            let samples = train::Samples {
+                images: &images,
+                labels: &labels,
+                scene: &scene,
             };
             let t0 = Instant::now();
             let eval_val = |logits: &[f32]| {
@@ -362,13 +384,12 @@ fn try_main() -> anyhow::Result<()> {
                 let m = metrics(&va, &s, &labels, &scene, 0.0);
                 (m.auc, m.top1_precision)
             };
-            let (weights, logs) =
-                train::train(&cfg, &images, &labels, &tr, &va, &eval_val, &|e| {
-                    eprintln!(
-                        "train: epoch {:>2} loss {:.4} val AUC {:.4} val top-1 {:.3} ({:.0} s)",
-                        e.epoch, e.train_loss, e.val_auc, e.val_top1, e.elapsed_s
-                    )
-                })?;
+            let (weights, logs) = train::train(&cfg, &samples, &tr, &va, &eval_val, &|e| {
+                eprintln!(
+                    "train: epoch {:>2} loss {:.4} val AUC {:.4} val top-1 {:.3} ({:.0} s)",
+                    e.epoch, e.train_loss, e.val_auc, e.val_top1, e.elapsed_s
+                )
+            })?;
             let train_s = t0.elapsed().as_secs_f64();
             let net = train::net_from_weights(&weights, cfg.arch)?;
             let logit_te: Vec<f64> = train::predict(&net, &images, &te)?

@@ -74,6 +74,61 @@ impl Net {
     }
 }
 
+/// Mean binary cross-entropy of `logits` against the 0/1 `targets`, in the form that stays
+/// finite for any logit: `max(x, 0) - x y + ln(1 + e^-|x|)`. (candle's
+/// `binary_cross_entropy_with_logit` takes the sigmoid first and then its logarithms: once a
+/// logit passes about 17 the sigmoid rounds to 1 in f32, `ln(1 - 1)` is `-inf`, `0 · -inf` is
+/// NaN, and one such sample turns every weight into NaN; with 92 % positives it happened in
+/// epoch 5.)
+pub fn bce_with_logits(logits: &Tensor, targets: &Tensor) -> candle_core::Result<Tensor> {
+    per_sample_bce(logits, targets)?.mean_all()
+}
+
+/// [`bce_with_logits`] weighted: `Σ w l / Σ w`.
+pub fn weighted_bce_with_logits(
+    logits: &Tensor,
+    targets: &Tensor,
+    weights: &Tensor,
+) -> candle_core::Result<Tensor> {
+    (per_sample_bce(logits, targets)? * weights)?.sum_all()?
+        / f64::from(weights.sum_all()?.to_scalar::<f32>()?)
+}
+
+fn per_sample_bce(logits: &Tensor, targets: &Tensor) -> candle_core::Result<Tensor> {
+    let softplus_neg_abs = (logits.abs()?.neg()?.exp()? + 1.0)?.log()?;
+    (logits.relu()? - (logits * targets)?)? + softplus_neg_abs
+}
+
+/// How the training samples weigh in the loss.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Weighting {
+    /// Every candidate the same.
+    Candidate,
+    /// Every scene the same: a candidate weighs `1 / (candidates in its scene)`, scaled to a
+    /// mean of 1. The target metric, top-1 precision, counts scenes; a ring yields about a
+    /// tenth of a can's candidates and would otherwise hardly count.
+    Scene,
+}
+
+/// Loss weights of the samples `train` (indices into `scene`) under `w`, mean 1.
+pub fn sample_weights(w: Weighting, train: &[usize], scene: &[u32]) -> Vec<f32> {
+    match w {
+        Weighting::Candidate => vec![1.0; train.len()],
+        Weighting::Scene => {
+            let mut count: BTreeMap<u32, usize> = BTreeMap::new();
+            for &i in train {
+                *count.entry(scene[i]).or_default() += 1;
+            }
+            let mean = train.len() as f64 / count.len().max(1) as f64;
+            train
+                .iter()
+                .map(|&i| (mean / count[&scene[i]] as f64) as f32)
+                .collect()
+        }
+    }
+}
+
 /// Seeded He-uniform weights, zero biases (candle's own initialiser is not seedable).
 pub fn init_weights(varmap: &VarMap, rng: &mut ChaCha8Rng) -> candle_core::Result<()> {
     let data = varmap.data().lock().expect("varmap lock");
@@ -139,6 +194,8 @@ pub struct TrainConfig {
     pub max_minutes: f64,
     /// Layer widths.
     pub arch: Arch,
+    /// Loss weights of the samples.
+    pub weighting: Weighting,
 }
 
 /// One epoch's figures.
@@ -156,12 +213,22 @@ pub struct EpochLog {
     pub elapsed_s: f64,
 }
 
+/// The samples of a data set, by sample index.
+#[derive(Debug, Clone, Copy)]
+pub struct Samples<'a> {
+    /// Grasp images, `IMAGE_LEN` bytes each.
+    pub images: &'a [u8],
+    /// Labels.
+    pub labels: &'a [bool],
+    /// Scene of each sample.
+    pub scene: &'a [u32],
+}
+
 /// Trains on `train` and keeps the weights of the epoch with the best validation AUC;
 /// `eval_val(logits)` gives (AUC, top-1) for the validation samples `val`.
 pub fn train(
     cfg: &TrainConfig,
-    images: &[u8],
-    labels: &[bool],
+    data: &Samples<'_>,
     train: &[usize],
     val: &[usize],
     eval_val: &dyn Fn(&[f32]) -> (f64, f64),
@@ -181,7 +248,14 @@ pub fn train(
             ..Default::default()
         },
     )?;
-    let mut order = train.to_vec();
+    let Samples {
+        images,
+        labels,
+        scene,
+    } = *data;
+    let w = sample_weights(cfg.weighting, train, scene);
+    // Positions into `train` (and `w`), shuffled per epoch.
+    let mut order: Vec<usize> = (0..train.len()).collect();
     let mut best: Option<(f64, Weights)> = None;
     let mut logs = Vec::new();
     for epoch in 1..=cfg.epochs {
@@ -193,15 +267,23 @@ pub fn train(
         opt.set_learning_rate(cfg.lr * 0.5 * (1.0 + (std::f64::consts::PI * frac).cos()));
         order.shuffle(&mut rng);
         let (mut sum, mut n) = (0.0, 0usize);
-        for chunk in order.chunks(cfg.batch) {
-            let x = batch(images, chunk)?;
+        for pos in order.chunks(cfg.batch) {
+            let chunk: Vec<usize> = pos.iter().map(|&k| train[k]).collect();
+            let x = batch(images, &chunk)?;
             let y: Vec<f32> = chunk
                 .iter()
                 .map(|&i| f32::from(u8::from(labels[i])))
                 .collect();
             let y = Tensor::from_vec(y, (chunk.len(), 1), &Device::Cpu)?;
             let logits = net.forward(&x)?;
-            let loss = candle_nn::loss::binary_cross_entropy_with_logit(&logits, &y)?;
+            let loss = match cfg.weighting {
+                Weighting::Candidate => bce_with_logits(&logits, &y)?,
+                Weighting::Scene => {
+                    let wb: Vec<f32> = pos.iter().map(|&k| w[k]).collect();
+                    let wb = Tensor::from_vec(wb, (chunk.len(), 1), &Device::Cpu)?;
+                    weighted_bce_with_logits(&logits, &y, &wb)?
+                }
+            };
             opt.backward_step(&loss)?;
             sum += f64::from(loss.to_scalar::<f32>()?) * chunk.len() as f64;
             n += chunk.len();
@@ -288,4 +370,41 @@ pub fn to_safetensors(
     out.extend_from_slice(&h);
     out.extend_from_slice(&data);
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_loss_matches_the_definition_and_stays_finite_for_saturated_logits() {
+        let t = |v: &[f32]| Tensor::from_slice(v, v.len(), &Device::Cpu).unwrap();
+        let loss = |x: &[f32], y: &[f32]| {
+            bce_with_logits(&t(x), &t(y))
+                .unwrap()
+                .to_scalar::<f32>()
+                .unwrap()
+        };
+        let (x, y) = ([-2.0f32, 0.5, 3.0], [0.0f32, 1.0, 1.0]);
+        let want = x
+            .iter()
+            .zip(&y)
+            .map(|(&x, &y)| {
+                let s = 1.0 / (1.0 + (-f64::from(x)).exp());
+                -(f64::from(y) * s.ln() + (1.0 - f64::from(y)) * (1.0 - s).ln())
+            })
+            .sum::<f64>()
+            / 3.0;
+        assert!((f64::from(loss(&x, &y)) - want).abs() < 1e-6);
+        // A confident right answer costs nothing, a confident wrong one its margin.
+        assert!(loss(&[100.0], &[1.0]).abs() < 1e-6);
+        assert!((loss(&[100.0], &[0.0]) - 100.0).abs() < 1e-3);
+        assert!((loss(&[-100.0], &[1.0]) - 100.0).abs() < 1e-3);
+        let naive =
+            candle_nn::loss::binary_cross_entropy_with_logit(&t(&[100.0]), &t(&[1.0])).unwrap();
+        assert!(
+            naive.to_scalar::<f32>().unwrap().is_nan(),
+            "candle's form is NaN here"
+        );
+    }
 }

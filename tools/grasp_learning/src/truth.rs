@@ -3,8 +3,8 @@
 //! The rule (what "the grasp holds" means here), for a candidate's open hand (the pose
 //! `detect` returns: fingers `hand_depth` long from the palm's inner face along approach,
 //! centred on the contacts, inner faces as far apart as the gripper opens for the approach:
-//! [`opening`], the pre-shaped width the motion planner commands, or `max_aperture` for a
-//! hand that always opens fully):
+//! [`HandGeometry::approach_opening`], the pre-shaped width the motion planner commands, or
+//! `max_aperture` for a hand that always opens fully):
 //!
 //! 1. **No collision**: no point of any object's true surface (densely sampled, 1.5 mm, from
 //!    the same tessellation the camera renders, the hidden sides included) lies inside either
@@ -37,18 +37,6 @@ pub const PATCH_BAND: f64 = 0.0015;
 
 /// The rule in one sentence, for manifests and file headers.
 pub const LABEL_RULE: &str = "positive iff, on the true complete surfaces (1.5 mm samples): no surface point inside the open hand's fingers (opened as the planner opens them: the grasp width plus the pre-shape margin on each side) or palm and none of them below the ground; no other object between the fingers; the target between the fingers; each finger's contact patch (1.5 mm band at the extreme along closing) faces it: the direction of its mean outward normal within the 20 deg friction cone of the finger's push and at least a third of its points inside the cone";
-
-/// Distance between the inner finger faces while the hand approaches a grasp `width` wide:
-/// `width + 2 · preshape_margin` as the motion planner opens a pre-shaped gripper (its
-/// `open_margin_m` = 2 · the detector's `preshape_margin`), at most the hand's aperture; a
-/// margin of 0 means the hand opens fully (GPD).
-pub fn opening(hand: &HandGeometry, width: f64, preshape_margin: f64) -> f64 {
-    if preshape_margin > 0.0 {
-        (width + 2.0 * preshape_margin).min(hand.max_aperture())
-    } else {
-        hand.max_aperture()
-    }
-}
 
 /// Why a candidate is negative (or that it is positive).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -130,8 +118,8 @@ impl Truth {
         self.points.is_empty()
     }
 
-    /// The label of a candidate hand on `target`, its fingers `opening` apart ([`opening`];
-    /// see the module doc).
+    /// The label of a candidate hand on `target`, its fingers `opening` apart
+    /// ([`HandGeometry::approach_opening`]; see the module doc).
     pub fn label(
         &self,
         hand: &HandGeometry,
@@ -289,10 +277,10 @@ mod tests {
             crowded.label(&hand, &top_down(0.07), open, 2, 20.0, &mut near),
             Outcome::Collision
         );
-        let shaped = opening(&hand, 0.04, 0.01);
+        let shaped = hand.approach_opening(0.04, 0.01);
         assert!((shaped - 0.06).abs() < 1e-12);
-        assert_eq!(opening(&hand, 0.04, 0.0), open);
-        assert_eq!(opening(&hand, 0.095, 0.01), open);
+        assert_eq!(hand.approach_opening(0.04, 0.0), open);
+        assert_eq!(hand.approach_opening(0.095, 0.01), open);
         assert_eq!(
             crowded.label(&hand, &top_down(0.07), shaped, 2, 20.0, &mut near),
             Outcome::Positive
