@@ -53,8 +53,14 @@ pub struct FreeSpaceParams {
     pub margin_m: f64,
     /// Points nearer to a camera than this are not seen by it, metres.
     pub min_range_m: f64,
-    /// A camera pose is kept as another view when its optical centre is this far from every
-    /// kept one, metres...
+    /// Only frames taken while the camera stood still are views: within this distance of the
+    /// previous frame's optical centre, metres...
+    pub still_translation_m: f64,
+    /// ... and this angle of its optical axis, degrees. (At 30 Hz the moving arm yields a
+    /// distinct pose every frame, which would fill `max_views` before the last view pose.)
+    pub still_angle_deg: f64,
+    /// A still camera pose is kept as another view when its optical centre is this far from
+    /// every kept one, metres...
     pub view_separation_m: f64,
     /// ... or its optical axis this far from theirs, degrees.
     pub view_angle_deg: f64,
@@ -70,9 +76,11 @@ impl Default for FreeSpaceParams {
             splat_radius_m: 0.004,
             margin_m: 0.005,
             min_range_m: 0.1,
+            still_translation_m: 0.001,
+            still_angle_deg: 0.2,
             view_separation_m: 0.02,
             view_angle_deg: 5.0,
-            max_views: 128,
+            max_views: 64,
         }
     }
 }
@@ -84,6 +92,8 @@ impl FreeSpaceParams {
             ("free_space.splat_radius_m", self.splat_radius_m),
             ("free_space.margin_m", self.margin_m),
             ("free_space.min_range_m", self.min_range_m),
+            ("free_space.still_translation_m", self.still_translation_m),
+            ("free_space.still_angle_deg", self.still_angle_deg),
             ("free_space.view_separation_m", self.view_separation_m),
             ("free_space.view_angle_deg", self.view_angle_deg),
         ];
@@ -105,31 +115,42 @@ impl FreeSpaceParams {
     }
 }
 
-/// The distinct camera poses the map was built from, in arrival order (see
+/// The distinct camera poses, taken while the camera stood still, that the map was built
+/// from, in arrival order (see [`FreeSpaceParams::still_translation_m`] and
 /// [`FreeSpaceParams::view_separation_m`]).
 #[derive(Debug, Clone, Default)]
 pub struct ViewSet {
     views: Vec<ViewCamera>,
+    previous: Option<ViewCamera>,
     dropped: u64,
 }
 
+/// Whether `a` and `b` are within `dist` of each other and their optical axes within `deg`,
+/// with the same intrinsics.
+fn close(a: &ViewCamera, b: &ViewCamera, dist: f64, deg: f64) -> bool {
+    let (ta, tb) = (&a.world_from_camera, &b.world_from_camera);
+    let axis = |t: &Isometry3<f64>| t.rotation * nalgebra::Vector3::z();
+    (ta.translation.vector - tb.translation.vector).norm() < dist
+        && axis(ta).dot(&axis(tb)) > deg.to_radians().cos()
+        && a.intrinsics == b.intrinsics
+        && a.size == b.size
+}
+
 impl ViewSet {
-    /// Keeps `view` when no kept view is within the separation and the angle of it (with the
-    /// same intrinsics); returns whether it was kept.
+    /// Takes the camera of the next depth frame: kept as a view when the camera stood still
+    /// since the previous frame and no kept view is within the separation and the angle of
+    /// it; returns whether it was kept.
     pub fn offer(&mut self, view: ViewCamera, p: &FreeSpaceParams) -> bool {
-        let axis = view.world_from_camera.rotation * nalgebra::Vector3::z();
-        let cos = p.view_angle_deg.to_radians().cos();
-        let near = self.views.iter().any(|k| {
-            let d = (k.world_from_camera.translation.vector
-                - view.world_from_camera.translation.vector)
-                .norm();
-            let ka = k.world_from_camera.rotation * nalgebra::Vector3::z();
-            d < p.view_separation_m
-                && ka.dot(&axis) > cos
-                && k.intrinsics == view.intrinsics
-                && k.size == view.size
-        });
-        if near {
+        let still = self
+            .previous
+            .replace(view)
+            .is_some_and(|prev| close(&prev, &view, p.still_translation_m, p.still_angle_deg));
+        if !still
+            || self
+                .views
+                .iter()
+                .any(|k| close(k, &view, p.view_separation_m, p.view_angle_deg))
+        {
             return false;
         }
         if self.views.len() >= p.max_views {
@@ -143,6 +164,7 @@ impl ViewSet {
     /// Forgets every view (the map was reset).
     pub fn clear(&mut self) {
         self.views.clear();
+        self.previous = None;
         self.dropped = 0;
     }
 
@@ -416,22 +438,33 @@ mod tests {
         };
         let mut set = ViewSet::default();
         let a = down_camera(0.5);
+        // A pose is a view from its second frame on: the camera stands still.
+        assert!(!set.offer(a, &p));
         assert!(set.offer(a, &p));
-        // 1 cm away, same axis: the same view.
+        assert!(!set.offer(a, &p), "the same view once");
+        // Moving 5 mm per frame: no view, however far it gets.
+        let mut m = a;
+        for _ in 0..20 {
+            m.world_from_camera.translation.vector.y += 0.005;
+            assert!(!set.offer(m, &p));
+        }
+        // Stopped 1 cm from the first view, same axis: the same view.
         let mut b = a;
         b.world_from_camera.translation.vector.x += 0.01;
-        assert!(!set.offer(b, &p));
-        // Turned by 10 degrees: another view.
+        assert!(!set.offer(b, &p) && !set.offer(b, &p));
+        // Stopped turned by 10 degrees: another view.
         let mut c = a;
         c.world_from_camera.rotation *=
             nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 10f64.to_radians());
-        assert!(set.offer(c, &p));
+        assert!(!set.offer(c, &p) && set.offer(c, &p));
         // A third distinct view is over the cap.
         let mut d = a;
         d.world_from_camera.translation.vector.x += 0.1;
-        assert!(!set.offer(d, &p) && set.dropped() == 1 && set.views().len() == 2);
+        assert!(!set.offer(d, &p) && !set.offer(d, &p));
+        assert!(set.dropped() == 1 && set.views().len() == 2);
         set.clear();
         assert!(set.views().is_empty() && set.dropped() == 0);
+        assert!(!set.offer(a, &p), "no previous frame after a reset");
     }
 
     #[test]
