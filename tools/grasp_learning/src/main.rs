@@ -107,7 +107,7 @@ enum Command {
         #[arg(long, default_value_t = 1)]
         seed: u64,
         /// Epochs.
-        #[arg(long, default_value_t = 12)]
+        #[arg(long, default_value_t = 16)]
         epochs: usize,
         /// Batch size.
         #[arg(long, default_value_t = 128)]
