@@ -269,10 +269,10 @@ pub fn run(config: &GraspConfig) -> anyhow::Result<()> {
             while let Some(s) = depth.receive()? {
                 match view_of(s.payload()) {
                     Some(v) => {
-                        let full = views.dropped();
+                        let first_drop = views.dropped() == 0;
                         if views.offer(v, &config.free_space) {
                             tracing::debug!(views = views.views().len(), "new view");
-                        } else if views.dropped() > full && full == 0 {
+                        } else if first_drop && views.dropped() == 1 {
                             tracing::warn!(
                                 max_views = config.free_space.max_views,
                                 "more distinct views than free_space.max_views: later ones are not used"

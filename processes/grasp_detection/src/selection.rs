@@ -142,13 +142,11 @@ pub fn grasps_for_segment(
         ctx.detect,
         ctx.scorer,
     )?;
-    let free_space = drop_unseen(
-        &mut candidates,
-        &seg_points,
-        &scene_points,
-        &base_from_world,
-        &ctx,
-    );
+    // Everything observed around the object: the free-space check's occluders and the
+    // validation's collision map.
+    let mut map = scene_points;
+    map.extend_from_slice(&seg_points);
+    let free_space = drop_unseen(&mut candidates, &map, &base_from_world, &ctx);
     if matches!(ctx.scoring, Scoring::Learned(_)) {
         limit_diverse(&mut candidates, ctx.max_rescored);
     }
@@ -159,8 +157,6 @@ pub fn grasps_for_segment(
         &mut candidates,
     );
     let t1 = Instant::now();
-    let mut map = scene_points;
-    map.extend_from_slice(&seg_points);
     let (valid, rejections, plan_check) = match ctx.plan_check {
         Some(pc) => {
             pc.prepare(&map, ctx.seed);
@@ -188,12 +184,11 @@ pub fn grasps_for_segment(
     })
 }
 
-/// Drops the candidates whose open fingers leave the space `ctx.views` saw free (the
-/// segment's and the scene's points as the views' occluders).
+/// Drops the candidates whose open fingers leave the space `ctx.views` saw free (`map`, the
+/// segment's and the scene's points, as the views' occluders).
 fn drop_unseen(
     candidates: &mut Vec<Candidate>,
-    seg_points: &[Point3<f64>],
-    scene_points: &[Point3<f64>],
+    map: &[Point3<f64>],
     base_from_world: &Isometry3<f64>,
     ctx: &SelectionContext<'_, '_>,
 ) -> FreeSpaceStats {
@@ -212,9 +207,7 @@ fn drop_unseen(
             ..*v
         })
         .collect();
-    let mut all = seg_points.to_vec();
-    all.extend_from_slice(scene_points);
-    let seen = SeenSpace::new(&views, &all, *ctx.free_space);
+    let seen = SeenSpace::new(&views, map, *ctx.free_space);
     stats.checked = candidates.len();
     candidates.retain(|c| {
         let opening = ctx
