@@ -100,6 +100,8 @@ pub struct DetectStats {
     pub rejected_foreign: usize,
     /// Hands rejected by the antipodal test or the aperture.
     pub rejected_not_antipodal: usize,
+    /// Samples moved sideways onto a concave wall's vertex and searched again.
+    pub recentred: usize,
     /// Candidates returned (best placement per sample and orientation).
     pub candidates: usize,
 }
@@ -246,6 +248,56 @@ impl Bins {
     }
 }
 
+/// The sideways offset (along the hand axis, m) that centres a flat face on the concave wall
+/// it touches, or `None` when the wall is not concave across the face, already centred
+/// (within 0.3 mm) or its vertex lies beyond the face (`|z| > half_height`).
+///
+/// `points`: the contact region in hand coordinates `(x, y, z)` (approach, closing, hand
+/// axis), `y` signed so that the face first touches at the largest `y`. The wall is fitted
+/// as `y = c0 + c1 z + c2 z^2 + c3 x + c4 x^2 + c5 x z` (least squares; the `x` terms take
+/// the wall's shape along the finger, a doubly curved one such as a torus's seen at a slant);
+/// concave across the face means `c2` at least [`MIN_CONCAVE_CURVATURE`] (a radius of 15 cm
+/// or less), and its vertex, at the height `x_t` of the wall's first touch, is
+/// `-(c1 + c5 x_t) / (2 c2)`.
+fn concave_vertex(points: impl Iterator<Item = (f64, f64, f64)>, half_height: f64) -> Option<f64> {
+    let mut ata = nalgebra::SMatrix::<f64, 6, 6>::zeros();
+    let mut aty = nalgebra::SVector::<f64, 6>::zeros();
+    let (mut count, mut below, mut above) = (0usize, false, false);
+    let (mut x_at_max, mut y_max) = (0.0, f64::NEG_INFINITY);
+    // Coordinates in units of the half height keep the normal equations well conditioned.
+    let s = half_height;
+    for (x, y, z) in points {
+        let (u, v) = (z / s, x / s);
+        let row = nalgebra::SVector::<f64, 6>::from_column_slice(&[1.0, u, u * u, v, v * v, u * v]);
+        ata += row * row.transpose();
+        aty += row * (y / s);
+        count += 1;
+        if y > y_max {
+            (x_at_max, y_max) = (x, y);
+        }
+        below |= u < -0.5;
+        above |= u > 0.5;
+    }
+    if count < 10 || !below || !above {
+        return None;
+    }
+    let c = ata.cholesky()?.solve(&aty);
+    // Back to metres: y = s * (c0 + c1 z/s + c2 z^2/s^2 ...): curvature coefficient c2 / s.
+    let curvature = c[2] / s;
+    if curvature < MIN_CONCAVE_CURVATURE {
+        return None;
+    }
+    // The vertex at the contact's height along the finger (the largest y there): the cross
+    // term tilts the wall's centre line across the face.
+    let x_touch = x_at_max / s;
+    let vertex = -(c[1] + c[5] * x_touch) / (2.0 * c[2]) * s;
+    (vertex.abs() >= 0.0003 && vertex.abs() <= half_height).then_some(vertex)
+}
+
+/// Smallest `c2` (1/m) of a wall that counts as concave across a finger's face: a circle of
+/// radius `r` has `c2 = 1 / (2 r)`, here `r` = 0.15 m.
+const MIN_CONCAVE_CURVATURE: f64 = 1.0 / (2.0 * 0.15);
+
 /// What one hand placement gives.
 struct Hand {
     t: f64,
@@ -377,372 +429,473 @@ pub fn detect_oriented(
         let a = frame.axis;
         let n = frame.normal;
         let b = a.cross(&n);
-        // The slab |z| <= hand_height/2 is the same for every orientation (z = hand axis = a).
-        // Every point in it is expressed once in the sample's frame (n, b); per orientation
-        // its hand coordinates are then two 2-D dot products.
-        seg_slab_idx.clear();
-        seg_grid.within(&seg, &p, crop, &mut seg_slab_idx);
-        seg_local.clear();
-        seg_local.extend(seg_slab_idx.iter().filter_map(|&i| {
-            let d = seg[i as usize] - p;
-            (d.dot(&a).abs() <= half_h).then(|| {
-                let nr = &normals[i as usize];
-                LocalPoint {
-                    dn: d.dot(&n),
-                    db: d.dot(&b),
-                    nn: nr.dot(&n),
-                    nb: nr.dot(&b),
-                    na: nr.dot(&a),
-                    idx: i,
+        // A face on a concave wall (a ring's hole, a pipe's bore) holds on its two edges only
+        // while the wall is centred under it: a millimetre or two to the side and it rests on
+        // one edge, outside the friction cone. When the sample's best hand has such a wall
+        // off-centre, the sample moves sideways (along `a`) onto the wall's vertex and its
+        // hands are searched again, once.
+        let mut p = p;
+        let mut recentred = false;
+        loop {
+            let first = out.len();
+            let mut offsets: Vec<(f64, Option<f64>)> = Vec::new();
+            // The slab |z| <= hand_height/2 is the same for every orientation (z = hand axis = a).
+            // Every point in it is expressed once in the sample's frame (n, b); per orientation
+            // its hand coordinates are then two 2-D dot products.
+            seg_slab_idx.clear();
+            seg_grid.within(&seg, &p, crop, &mut seg_slab_idx);
+            seg_local.clear();
+            seg_local.extend(seg_slab_idx.iter().filter_map(|&i| {
+                let d = seg[i as usize] - p;
+                (d.dot(&a).abs() <= half_h).then(|| {
+                    let nr = &normals[i as usize];
+                    LocalPoint {
+                        dn: d.dot(&n),
+                        db: d.dot(&b),
+                        nn: nr.dot(&n),
+                        nb: nr.dot(&b),
+                        na: nr.dot(&a),
+                        idx: i,
+                    }
+                })
+            }));
+            coll_slab_idx.clear();
+            coll_grid.within(&coll, &p, crop, &mut coll_slab_idx);
+            coll_slab.clear();
+            for &i in &coll_slab_idx {
+                let d = coll[i as usize] - p;
+                let da = d.dot(&a).abs();
+                if da > half_palm {
+                    continue;
                 }
-            })
-        }));
-        coll_slab_idx.clear();
-        coll_grid.within(&coll, &p, crop, &mut coll_slab_idx);
-        coll_slab.clear();
-        for &i in &coll_slab_idx {
-            let d = coll[i as usize] - p;
-            let da = d.dot(&a).abs();
-            if da > half_palm {
-                continue;
+                let q = [d.dot(&n), d.dot(&b)];
+                if da > half_h + clr {
+                    coll_slab.palm_only.push(q);
+                } else if foreign[i as usize] {
+                    coll_slab.foreign.push(q);
+                } else {
+                    coll_slab.own.push(q);
+                }
             }
-            let q = [d.dot(&n), d.dot(&b)];
-            if da > half_h + clr {
-                coll_slab.palm_only.push(q);
-            } else if foreign[i as usize] {
-                coll_slab.foreign.push(q);
-            } else {
-                coll_slab.own.push(q);
-            }
-        }
 
-        for k in 0..params.num_orientations {
-            let theta = -std::f64::consts::FRAC_PI_2
-                + std::f64::consts::PI * (k as f64 + 0.5) / params.num_orientations as f64;
-            let approach = -(n * theta.cos() + b * theta.sin());
-            let closing = a.cross(&approach);
-            // approach and closing in the (n, b, a) frame: x = d . approach, y = d . closing
-            // (d has no component along a that matters for x and y: a is orthogonal to both).
-            let (an, ab) = (approach.dot(&n), approach.dot(&b));
-            let (cn, cb, ca) = (closing.dot(&n), closing.dot(&b), closing.dot(&a));
-            bins.reset();
-            let (dirs, scale) = ((an, ab, cn, cb), bins.scale());
-            // The hand body's minima: the palm-only points here, the fingers' slab below.
-            Bins::bin_min(scale, &coll_slab.palm_only, dirs, [&mut bins.min_palm]);
-            Bins::bin_min(scale, &coll_slab.own, dirs, [&mut bins.min_all]);
-            Bins::bin_min(
-                scale,
-                &coll_slab.foreign,
-                dirs,
-                [&mut bins.min_all, &mut bins.min_foreign],
-            );
-            for (p, &f) in bins.min_palm.iter_mut().zip(&bins.min_all) {
-                if f < *p {
-                    *p = f;
-                }
-            }
-            // Segment slab points bucketed by y-bin (counting sort), so that a y-range is a
-            // contiguous slice and a placement touches only the bins it needs.
-            seg_pts.clear();
-            bin_of.clear();
-            counts.fill(0);
-            for q in &seg_local {
-                let (x, y) = (q.dn * an + q.db * ab, q.dn * cn + q.db * cb);
-                let Some(bi) = bins.bin(y) else { continue };
-                let v = bins.min_segment[bi];
-                bins.min_segment[bi] = if x < v { x } else { v };
-                counts[bi] += 1;
-                bin_of.push(bi);
-                seg_pts.push(SlabPoint {
-                    x,
-                    y,
-                    nc: q.nn * cn + q.nb * cb + q.na * ca,
-                    idx: q.idx,
-                });
-            }
-            starts[0] = 0;
-            for b in 0..counts.len() {
-                starts[b + 1] = starts[b] + counts[b];
-            }
-            fill.copy_from_slice(&starts[..counts.len()]);
-            sorted.clear();
-            sorted.resize_with(seg_pts.len(), || SlabPoint {
-                x: 0.0,
-                y: 0.0,
-                nc: 0.0,
-                idx: 0,
-            });
-            for (q, &b) in seg_pts.drain(..).zip(&bin_of) {
-                sorted[fill[b]] = q;
-                fill[b] += 1;
-            }
-            let sorted = &sorted;
-            let starts = &starts;
-            let slice = |lo: f64, hi: f64| -> &[SlabPoint] {
-                let last = starts.len() - 2;
-                let (a, b) = (bins.clamped(lo, last), bins.clamped(hi, last));
-                if a > b {
-                    return &[];
-                }
-                &sorted[starts[a]..starts[b + 1]]
-            };
-            // Extreme y of the segment points between the fingers (lo, hi) and in reach (x <= t),
-            // found from the outside in, bin by bin.
-            let extremes = |lo: f64, hi: f64, t: f64| -> Option<(f64, f64)> {
-                let last = starts.len() - 2;
-                let (a, b) = (bins.clamped(lo, last), bins.clamped(hi, last));
-                let ok = |q: &&SlabPoint| q.y > lo && q.y < hi && q.x <= t;
-                let ymin = (a..=b)
-                    .filter(|&k| bins.min_segment[k] <= t)
-                    .find_map(|k| {
-                        sorted[starts[k]..starts[k + 1]]
-                            .iter()
-                            .filter(ok)
-                            .map(|q| q.y)
-                            .min_by(f64::total_cmp)
-                    })?;
-                let ymax = (a..=b)
-                    .rev()
-                    .filter(|&k| bins.min_segment[k] <= t)
-                    .find_map(|k| {
-                        sorted[starts[k]..starts[k + 1]]
-                            .iter()
-                            .filter(ok)
-                            .map(|q| q.y)
-                            .max_by(f64::total_cmp)
-                    })?;
-                Some((ymin, ymax))
-            };
-            // A hand centred at `yc` with its fingers' inner faces `half` from the centre.
-            let place = |yc: f64, half: f64| -> Result<Hand, Blocked> {
-                let (lo, hi) = (yc - half, yc + half);
-                let x_front_all = bins.min(&bins.min_all, lo + clr, hi - clr);
-                let x_front = bins.min(&bins.min_segment, lo + clr, hi - clr);
-                if !x_front.is_finite() {
-                    return Err(Blocked::Empty);
-                }
-                let fingers = bins
-                    .min(&bins.min_all, lo - fw - clr, lo + clr)
-                    .min(bins.min(&bins.min_all, hi - clr, hi + fw + clr));
-                // The hand body (wider and higher than the fingers) must stay clear too.
-                let palm = bins.min(
-                    &bins.min_palm,
-                    yc - hand.palm_width / 2.0 - clr,
-                    yc + hand.palm_width / 2.0 + clr,
+            for k in 0..params.num_orientations {
+                let theta = -std::f64::consts::FRAC_PI_2
+                    + std::f64::consts::PI * (k as f64 + 0.5) / params.num_orientations as f64;
+                let approach = -(n * theta.cos() + b * theta.sin());
+                let closing = a.cross(&approach);
+                // approach and closing in the (n, b, a) frame: x = d . approach, y = d . closing
+                // (d has no component along a that matters for x and y: a is orthogonal to both).
+                let (an, ab) = (approach.dot(&n), approach.dot(&b));
+                let (cn, cb, ca) = (closing.dot(&n), closing.dot(&b), closing.dot(&a));
+                bins.reset();
+                let (dirs, scale) = ((an, ab, cn, cb), bins.scale());
+                // The hand body's minima: the palm-only points here, the fingers' slab below.
+                Bins::bin_min(scale, &coll_slab.palm_only, dirs, [&mut bins.min_palm]);
+                Bins::bin_min(scale, &coll_slab.own, dirs, [&mut bins.min_all]);
+                Bins::bin_min(
+                    scale,
+                    &coll_slab.foreign,
+                    dirs,
+                    [&mut bins.min_all, &mut bins.min_foreign],
                 );
-                // Another object between the fingers (the support under the object, the band
-                // of its base that segmentation gave to the support, a neighbour) stops the
-                // hand before it: the fingertips close clear of it, on the object alone.
-                let foreign = bins.min(&bins.min_foreign, lo + clr, hi - clr);
-                let t_body = (x_front_all + hd - clr)
-                    .min(fingers - clr)
-                    .min(palm + hd - clr);
-                let t = t_body.min(foreign - clr);
-                let t_min = (x_front + hand.init_bite).max(0.0);
-                if t_body < t_min {
-                    return Err(Blocked::Body);
-                }
-                if t < t_min {
-                    return Err(Blocked::Foreign);
-                }
-                Ok(Hand { t, x_front })
-            };
-            let mut best: Option<Candidate> = None;
-            for j in 0..params.num_finger_placements {
-                stats.hands_evaluated += 1;
-                let y0 = -w / 2.0 + w * (j as f64 + 0.5) / params.num_finger_placements as f64;
-                // How deep the fully open hand reaches; a pre-shaped hand only needs the
-                // minimum bite here (its fingers are checked where they will be, below).
-                let reach = if preshape {
-                    let x_front =
-                        bins.min(&bins.min_segment, y0 - w / 2.0 + clr, y0 + w / 2.0 - clr);
-                    if !x_front.is_finite() {
-                        stats.reject(Blocked::Empty);
-                        continue;
+                for (p, &f) in bins.min_palm.iter_mut().zip(&bins.min_all) {
+                    if f < *p {
+                        *p = f;
                     }
-                    (x_front + hand.init_bite).max(0.0)
-                } else {
-                    match place(y0, w / 2.0) {
-                        Ok(h) => h.t,
-                        Err(why) => {
-                            stats.reject(why);
-                            continue;
-                        }
-                    }
-                };
-                // The object between the fingers of the open hand.
-                let Some((ymin, ymax)) = extremes(y0 - w / 2.0, y0 + w / 2.0, reach) else {
-                    stats.rejected_not_antipodal += 1;
-                    continue;
-                };
-                let width = ymax - ymin;
-                if !(width >= params.min_aperture && width <= w - 2.0 * clr) {
-                    stats.rejected_not_antipodal += 1;
-                    continue;
                 }
-                // Re-centre the symmetric gripper on the object (pre-shaped: open just past
-                // it) and check again.
-                let yc = 0.5 * (ymin + ymax);
-                let fit = |half: f64| -> Result<(Hand, f64, f64), Option<Blocked>> {
-                    let h = place(yc, half).map_err(Some)?;
-                    let (ymin, ymax) = extremes(yc - half, yc + half, h.t).ok_or(None)?;
-                    Ok((h, ymin, ymax))
-                };
-                // The opening a pre-shaped finger needs beyond the object's extremes.
-                let needed = |ymin: f64, ymax: f64| {
-                    (ymax - yc).max(yc - ymin) + params.preshape_margin + clr
-                };
-                let mut half = if preshape {
-                    (0.5 * width + params.preshape_margin + clr).min(w / 2.0)
-                } else {
-                    w / 2.0
-                };
-                let mut placed = fit(half);
-                // The pre-shaped hand reaches deeper, where the object may be wider than at
-                // the minimum bite: the lanes were checked for the finger opened to `half`,
-                // the planner opens it to the final width plus the margin, which must stay
-                // inside the checked lane (2 clearances wide beyond the finger). One more
-                // placement at the wider opening, then give up.
-                if preshape
-                    && let Ok((_, a, b)) = placed
-                    && needed(a, b) > half + 2.0 * clr
-                {
-                    half = needed(a, b).min(w / 2.0);
-                    placed = fit(half).and_then(|(h, a, b)| {
-                        if needed(a, b) <= half + 2.0 * clr {
-                            Ok((h, a, b))
-                        } else {
-                            Err(None)
-                        }
+                // Segment slab points bucketed by y-bin (counting sort), so that a y-range is a
+                // contiguous slice and a placement touches only the bins it needs.
+                seg_pts.clear();
+                bin_of.clear();
+                counts.fill(0);
+                for q in &seg_local {
+                    let (x, y) = (q.dn * an + q.db * ab, q.dn * cn + q.db * cb);
+                    let Some(bi) = bins.bin(y) else { continue };
+                    let v = bins.min_segment[bi];
+                    bins.min_segment[bi] = if x < v { x } else { v };
+                    counts[bi] += 1;
+                    bin_of.push(bi);
+                    seg_pts.push(SlabPoint {
+                        x,
+                        y,
+                        nc: q.nn * cn + q.nb * cb + q.na * ca,
+                        idx: q.idx,
                     });
                 }
-                let (h, ymin, ymax) = match placed {
-                    Ok(v) => v,
-                    Err(Some(why)) => {
-                        stats.reject(why);
-                        continue;
+                starts[0] = 0;
+                for b in 0..counts.len() {
+                    starts[b + 1] = starts[b] + counts[b];
+                }
+                fill.copy_from_slice(&starts[..counts.len()]);
+                sorted.clear();
+                sorted.resize_with(seg_pts.len(), || SlabPoint {
+                    x: 0.0,
+                    y: 0.0,
+                    nc: 0.0,
+                    idx: 0,
+                });
+                for (q, &b) in seg_pts.drain(..).zip(&bin_of) {
+                    sorted[fill[b]] = q;
+                    fill[b] += 1;
+                }
+                let sorted = &sorted;
+                let starts = &starts;
+                let slice = |lo: f64, hi: f64| -> &[SlabPoint] {
+                    let last = starts.len() - 2;
+                    let (a, b) = (bins.clamped(lo, last), bins.clamped(hi, last));
+                    if a > b {
+                        return &[];
                     }
-                    Err(None) => {
+                    &sorted[starts[a]..starts[b + 1]]
+                };
+                // Extreme y of the segment points between the fingers (lo, hi) and in reach (x <= t),
+                // found from the outside in, bin by bin.
+                let extremes = |lo: f64, hi: f64, t: f64| -> Option<(f64, f64)> {
+                    let last = starts.len() - 2;
+                    let (a, b) = (bins.clamped(lo, last), bins.clamped(hi, last));
+                    let ok = |q: &&SlabPoint| q.y > lo && q.y < hi && q.x <= t;
+                    let ymin = (a..=b)
+                        .filter(|&k| bins.min_segment[k] <= t)
+                        .find_map(|k| {
+                            sorted[starts[k]..starts[k + 1]]
+                                .iter()
+                                .filter(ok)
+                                .map(|q| q.y)
+                                .min_by(f64::total_cmp)
+                        })?;
+                    let ymax = (a..=b)
+                        .rev()
+                        .filter(|&k| bins.min_segment[k] <= t)
+                        .find_map(|k| {
+                            sorted[starts[k]..starts[k + 1]]
+                                .iter()
+                                .filter(ok)
+                                .map(|q| q.y)
+                                .max_by(f64::total_cmp)
+                        })?;
+                    Some((ymin, ymax))
+                };
+                // A hand centred at `yc` with its fingers' inner faces `half` from the centre.
+                let place = |yc: f64, half: f64| -> Result<Hand, Blocked> {
+                    let (lo, hi) = (yc - half, yc + half);
+                    let x_front_all = bins.min(&bins.min_all, lo + clr, hi - clr);
+                    let x_front = bins.min(&bins.min_segment, lo + clr, hi - clr);
+                    if !x_front.is_finite() {
+                        return Err(Blocked::Empty);
+                    }
+                    let fingers = bins
+                        .min(&bins.min_all, lo - fw - clr, lo + clr)
+                        .min(bins.min(&bins.min_all, hi - clr, hi + fw + clr));
+                    // The hand body (wider and higher than the fingers) must stay clear too.
+                    let palm = bins.min(
+                        &bins.min_palm,
+                        yc - hand.palm_width / 2.0 - clr,
+                        yc + hand.palm_width / 2.0 + clr,
+                    );
+                    // Another object between the fingers (the support under the object, the band
+                    // of its base that segmentation gave to the support, a neighbour) stops the
+                    // hand before it: the fingertips close clear of it, on the object alone.
+                    let foreign = bins.min(&bins.min_foreign, lo + clr, hi - clr);
+                    let t_body = (x_front_all + hd - clr)
+                        .min(fingers - clr)
+                        .min(palm + hd - clr);
+                    let t = t_body.min(foreign - clr);
+                    let t_min = (x_front + hand.init_bite).max(0.0);
+                    if t_body < t_min {
+                        return Err(Blocked::Body);
+                    }
+                    if t < t_min {
+                        return Err(Blocked::Foreign);
+                    }
+                    Ok(Hand { t, x_front })
+                };
+                let mut best: Option<Candidate> = None;
+                let mut best_offset: Option<f64> = None;
+                for j in 0..params.num_finger_placements {
+                    stats.hands_evaluated += 1;
+                    let y0 = -w / 2.0 + w * (j as f64 + 0.5) / params.num_finger_placements as f64;
+                    // How deep the fully open hand reaches; a pre-shaped hand only needs the
+                    // minimum bite here (its fingers are checked where they will be, below).
+                    let reach = if preshape {
+                        let x_front =
+                            bins.min(&bins.min_segment, y0 - w / 2.0 + clr, y0 + w / 2.0 - clr);
+                        if !x_front.is_finite() {
+                            stats.reject(Blocked::Empty);
+                            continue;
+                        }
+                        (x_front + hand.init_bite).max(0.0)
+                    } else {
+                        match place(y0, w / 2.0) {
+                            Ok(h) => h.t,
+                            Err(why) => {
+                                stats.reject(why);
+                                continue;
+                            }
+                        }
+                    };
+                    // The object between the fingers of the open hand.
+                    let Some((ymin, ymax)) = extremes(y0 - w / 2.0, y0 + w / 2.0, reach) else {
+                        stats.rejected_not_antipodal += 1;
+                        continue;
+                    };
+                    let width = ymax - ymin;
+                    if !(width >= params.min_aperture && width <= w - 2.0 * clr) {
                         stats.rejected_not_antipodal += 1;
                         continue;
                     }
-                };
-                let (lo, hi) = (yc - half, yc + half);
-                let inside =
-                    |q: &&SlabPoint| q.y > lo && q.y < hi && q.x >= h.x_front && q.x <= h.t;
-                let width = ymax - ymin;
-                if !(width >= params.min_aperture && width <= w - 2.0 * clr) {
-                    stats.rejected_not_antipodal += 1;
-                    continue;
-                }
-                // The contact regions: only the bins within `contact_band` of each extreme.
-                let (left, right): (&[SlabPoint], &[SlabPoint]) =
-                    if ymin + params.contact_band >= ymax - params.contact_band {
-                        (slice(ymin, ymax), &[])
-                    } else {
-                        (
-                            slice(ymin, ymin + params.contact_band),
-                            slice(ymax - params.contact_band, ymax),
-                        )
+                    // Re-centre the symmetric gripper on the object (pre-shaped: open just past
+                    // it) and check again.
+                    let yc = 0.5 * (ymin + ymax);
+                    let fit = |half: f64| -> Result<(Hand, f64, f64), Option<Blocked>> {
+                        let h = place(yc, half).map_err(Some)?;
+                        let (ymin, ymax) = extremes(yc - half, yc + half, h.t).ok_or(None)?;
+                        Ok((h, ymin, ymax))
                     };
-                let band_points = || left.iter().chain(right.iter()).filter(inside);
-                let mut sum_cos = [0.0f64; 2];
-                let mut viable = [0usize; 2];
-                let mut count = [0usize; 2];
-                let mut centroid = [Vector3::zeros(); 2];
-                let side_of = |q: &SlabPoint| {
-                    if q.y <= ymin + params.contact_band {
-                        Some(0)
-                    } else if q.y >= ymax - params.contact_band {
-                        Some(1)
-                    } else {
-                        None
-                    }
-                };
-                for q in band_points() {
-                    let Some(side) = side_of(q) else { continue };
-                    let c = q.nc.abs();
-                    sum_cos[side] += c;
-                    count[side] += 1;
-                    if c >= cos_fc {
-                        viable[side] += 1;
-                        centroid[side] += seg[q.idx as usize].coords;
-                    }
-                }
-                if viable[0] < params.min_viable || viable[1] < params.min_viable {
-                    stats.rejected_not_antipodal += 1;
-                    continue;
-                }
-                // Where each flat face first touches (within `touch_depth` of the extreme):
-                // its push must be held by the friction cones there, unsigned normals turned
-                // toward the finger (the judge of the simulation reads a contact the same way).
-                let to_finger = [-closing, closing];
-                for t in &mut touch {
-                    t.clear();
-                }
-                for q in band_points() {
-                    let side = if q.y <= ymin + params.touch_depth {
-                        0
-                    } else if q.y >= ymax - params.touch_depth {
-                        1
-                    } else {
-                        continue;
+                    // The opening a pre-shaped finger needs beyond the object's extremes.
+                    let needed = |ymin: f64, ymax: f64| {
+                        (ymax - yc).max(yc - ymin) + params.preshape_margin + clr
                     };
-                    let n = normals[q.idx as usize];
-                    touch[side].push(if n.dot(&to_finger[side]) < 0.0 { -n } else { n });
-                }
-                if !(0..2).all(|k| in_friction_hull(&to_finger[k], &touch[k], touch_cone)) {
-                    stats.rejected_not_antipodal += 1;
-                    continue;
-                }
-                // The contact is a real surface point: the point nearest to the centroid of the
-                // viable points of its region whose normal is inside the cone with a margin
-                // (normals estimated elsewhere, from other neighbourhoods, differ by a few
-                // degrees).
-                let mut contact_pt = [None::<(f64, Point3<f64>)>; 2];
-                for q in band_points() {
-                    let Some(side) = side_of(q) else { continue };
-                    if q.nc.abs() < cos_contact {
+                    let mut half = if preshape {
+                        (0.5 * width + params.preshape_margin + clr).min(w / 2.0)
+                    } else {
+                        w / 2.0
+                    };
+                    let mut placed = fit(half);
+                    // The pre-shaped hand reaches deeper, where the object may be wider than at
+                    // the minimum bite: the lanes were checked for the finger opened to `half`,
+                    // the planner opens it to the final width plus the margin, which must stay
+                    // inside the checked lane (2 clearances wide beyond the finger). One more
+                    // placement at the wider opening, then give up.
+                    if preshape
+                        && let Ok((_, a, b)) = placed
+                        && needed(a, b) > half + 2.0 * clr
+                    {
+                        half = needed(a, b).min(w / 2.0);
+                        placed = fit(half).and_then(|(h, a, b)| {
+                            if needed(a, b) <= half + 2.0 * clr {
+                                Ok((h, a, b))
+                            } else {
+                                Err(None)
+                            }
+                        });
+                    }
+                    let (h, ymin, ymax) = match placed {
+                        Ok(v) => v,
+                        Err(Some(why)) => {
+                            stats.reject(why);
+                            continue;
+                        }
+                        Err(None) => {
+                            stats.rejected_not_antipodal += 1;
+                            continue;
+                        }
+                    };
+                    let (lo, hi) = (yc - half, yc + half);
+                    let inside =
+                        |q: &&SlabPoint| q.y > lo && q.y < hi && q.x >= h.x_front && q.x <= h.t;
+                    let width = ymax - ymin;
+                    if !(width >= params.min_aperture && width <= w - 2.0 * clr) {
+                        stats.rejected_not_antipodal += 1;
                         continue;
                     }
-                    let pt = seg[q.idx as usize];
-                    let d = (pt.coords - centroid[side] / viable[side] as f64).norm_squared();
-                    if contact_pt[side].is_none_or(|(best, _)| d < best) {
-                        contact_pt[side] = Some((d, pt));
+                    // The contact regions: only the bins within `contact_band` of each extreme.
+                    let (left, right): (&[SlabPoint], &[SlabPoint]) =
+                        if ymin + params.contact_band >= ymax - params.contact_band {
+                            (slice(ymin, ymax), &[])
+                        } else {
+                            (
+                                slice(ymin, ymin + params.contact_band),
+                                slice(ymax - params.contact_band, ymax),
+                            )
+                        };
+                    let band_points = || left.iter().chain(right.iter()).filter(inside);
+                    let mut sum_cos = [0.0f64; 2];
+                    let mut viable = [0usize; 2];
+                    let mut count = [0usize; 2];
+                    let mut centroid = [Vector3::zeros(); 2];
+                    let side_of = |q: &SlabPoint| {
+                        if q.y <= ymin + params.contact_band {
+                            Some(0)
+                        } else if q.y >= ymax - params.contact_band {
+                            Some(1)
+                        } else {
+                            None
+                        }
+                    };
+                    for q in band_points() {
+                        let Some(side) = side_of(q) else { continue };
+                        let c = q.nc.abs();
+                        sum_cos[side] += c;
+                        count[side] += 1;
+                        if c >= cos_fc {
+                            viable[side] += 1;
+                            centroid[side] += seg[q.idx as usize].coords;
+                        }
+                    }
+                    if viable[0] < params.min_viable || viable[1] < params.min_viable {
+                        stats.rejected_not_antipodal += 1;
+                        continue;
+                    }
+                    // Where each flat face first touches (within `touch_depth` of the extreme):
+                    // its push must be held by the friction cones there, unsigned normals turned
+                    // toward the finger (the judge of the simulation reads a contact the same way).
+                    let to_finger = [-closing, closing];
+                    for t in &mut touch {
+                        t.clear();
+                    }
+                    for q in band_points() {
+                        let side = if q.y <= ymin + params.touch_depth {
+                            0
+                        } else if q.y >= ymax - params.touch_depth {
+                            1
+                        } else {
+                            continue;
+                        };
+                        let n = normals[q.idx as usize];
+                        touch[side].push(if n.dot(&to_finger[side]) < 0.0 { -n } else { n });
+                    }
+                    if !(0..2).all(|k| in_friction_hull(&to_finger[k], &touch[k], touch_cone)) {
+                        stats.rejected_not_antipodal += 1;
+                        continue;
+                    }
+                    // The contact is a real surface point: the point nearest to the centroid of the
+                    // viable points of its region whose normal is inside the cone with a margin
+                    // (normals estimated elsewhere, from other neighbourhoods, differ by a few
+                    // degrees).
+                    let mut contact_pt = [None::<(f64, Point3<f64>)>; 2];
+                    for q in band_points() {
+                        let Some(side) = side_of(q) else { continue };
+                        if q.nc.abs() < cos_contact {
+                            continue;
+                        }
+                        let pt = seg[q.idx as usize];
+                        let d = (pt.coords - centroid[side] / viable[side] as f64).norm_squared();
+                        if contact_pt[side].is_none_or(|(best, _)| d < best) {
+                            contact_pt[side] = Some((d, pt));
+                        }
+                    }
+                    let (Some((_, c0)), Some((_, c1))) = (contact_pt[0], contact_pt[1]) else {
+                        stats.rejected_not_antipodal += 1;
+                        continue;
+                    };
+                    let cs = ContactStats {
+                        mean_cos: [sum_cos[0] / count[0] as f64, sum_cos[1] / count[1] as f64],
+                        viable,
+                        points: count,
+                        bite: (h.t - h.x_front) / hd,
+                    };
+                    let q_gpd = scorer.score(&cs);
+                    let contacts = [c0, c1];
+                    let cand = Candidate {
+                        position: Point3::from((contacts[0].coords + contacts[1].coords) / 2.0),
+                        approach,
+                        closing,
+                        hand_axis: a,
+                        base: p + approach * (h.t - hd) + closing * yc,
+                        width,
+                        contacts,
+                        stats: cs,
+                        q_gpd,
+                        sample: si,
+                    };
+                    if best.as_ref().is_none_or(|b| cand.q_gpd > b.q_gpd) {
+                        let offset = if params.recentre_concave {
+                            let z_of = |q: &SlabPoint| (seg[q.idx as usize] - p).dot(&a);
+                            (0..2).find_map(|k| {
+                                let sign = if k == 0 { -1.0 } else { 1.0 };
+                                concave_vertex(
+                                    band_points()
+                                        .filter(|q| side_of(q) == Some(k))
+                                        .map(|q| (q.x, sign * q.y, z_of(q))),
+                                    half_h,
+                                )
+                            })
+                        } else {
+                            None
+                        };
+                        best = Some(cand);
+                        best_offset = offset;
                     }
                 }
-                let (Some((_, c0)), Some((_, c1))) = (contact_pt[0], contact_pt[1]) else {
-                    stats.rejected_not_antipodal += 1;
-                    continue;
-                };
-                let cs = ContactStats {
-                    mean_cos: [sum_cos[0] / count[0] as f64, sum_cos[1] / count[1] as f64],
-                    viable,
-                    points: count,
-                    bite: (h.t - h.x_front) / hd,
-                };
-                let q_gpd = scorer.score(&cs);
-                let contacts = [c0, c1];
-                let cand = Candidate {
-                    position: Point3::from((contacts[0].coords + contacts[1].coords) / 2.0),
-                    approach,
-                    closing,
-                    hand_axis: a,
-                    base: p + approach * (h.t - hd) + closing * yc,
-                    width,
-                    contacts,
-                    stats: cs,
-                    q_gpd,
-                    sample: si,
-                };
-                if best.as_ref().is_none_or(|b| cand.q_gpd > b.q_gpd) {
-                    best = Some(cand);
+                if let Some(c) = best {
+                    offsets.push((c.q_gpd, best_offset));
+                    out.push(c);
                 }
             }
-            out.extend(best);
+            // The best of the sample's hands that rest on a concave wall off-centre.
+            let best_offset = offsets
+                .iter()
+                .filter_map(|&(q, o)| Some((q, o?)))
+                .max_by(|x, y| x.0.total_cmp(&y.0))
+                .map(|o| o.1);
+            if !recentred && let Some(z) = best_offset {
+                out.truncate(first);
+                p += a * z;
+                recentred = true;
+                stats.recentred += 1;
+                continue;
+            }
+            break;
         }
     }
     out.sort_by(|x, y| y.q_gpd.total_cmp(&x.q_gpd));
     stats.candidates = out.len();
     Ok((out, stats))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A wall across a 20 mm face (`z` in +-10 mm), 1 mm grid over 12 mm of the finger's
+    /// length (`x`), `y` signed so that the face first touches at the largest `y`.
+    fn wall(y: impl Fn(f64, f64) -> f64) -> Vec<(f64, f64, f64)> {
+        let mut v = Vec::new();
+        for i in 0..=20 {
+            for j in 0..=12 {
+                let (z, x) = (-0.01 + 0.001 * i as f64, 0.001 * j as f64);
+                v.push((x, y(x, z), z));
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn the_vertex_of_a_concave_wall_is_found_and_nothing_else_moves_the_hand() {
+        let half = 0.01;
+        // A 27 mm hole whose axis is 2.5 mm to the side, tilted along the finger.
+        let hole = |z0: f64| {
+            move |x: f64, z: f64| {
+                let r: f64 = 0.027;
+                r - (r * r - (z - z0).powi(2)).sqrt() + 0.2 * x
+            }
+        };
+        let v = concave_vertex(wall(hole(0.0025)).into_iter(), half).unwrap();
+        assert!((v - 0.0025).abs() < 1e-4, "vertex {v}");
+        let v = concave_vertex(wall(hole(-0.007)).into_iter(), half).unwrap();
+        assert!((v + 0.007).abs() < 6e-4, "vertex {v}");
+        // Centred already, beyond the face, convex, flat, too gently curved.
+        assert_eq!(concave_vertex(wall(hole(0.0001)).into_iter(), half), None);
+        assert_eq!(concave_vertex(wall(hole(0.025)).into_iter(), half), None);
+        assert_eq!(
+            concave_vertex(wall(|_, z| -(z - 0.002).powi(2) / 0.05).into_iter(), half),
+            None
+        );
+        assert_eq!(
+            concave_vertex(wall(|x, z| 0.1 * z + x).into_iter(), half),
+            None
+        );
+        assert_eq!(
+            concave_vertex(wall(|_, z| (z - 0.002).powi(2) / 0.8).into_iter(), half),
+            None
+        );
+        // Too few points, or all on one side of the face.
+        let few: Vec<_> = wall(hole(0.0025)).into_iter().take(8).collect();
+        assert_eq!(concave_vertex(few.into_iter(), half), None);
+        let one_side: Vec<_> = wall(hole(0.0025))
+            .into_iter()
+            .filter(|p| p.2 > 0.0)
+            .collect();
+        assert_eq!(concave_vertex(one_side.into_iter(), half), None);
+    }
 }

@@ -127,6 +127,10 @@ pub struct DetectParams {
     /// cones (less the margin) about their normals (`contact::in_friction_hull`): a face
     /// beside a rounding rests on the rounding, one on a concave wall on its two edges.
     pub touch_depth: f64,
+    /// When a sample's best hand rests on a concave wall (a ring's hole, a pipe's bore) off
+    /// its centre, move the sample sideways onto the wall's vertex and search it again: a
+    /// flat face holds there on its two edges, and keeps holding a millimetre or two off.
+    pub recentre_concave: bool,
     /// Smallest object width between the contacts, m.
     pub min_aperture: f64,
     /// Clearance kept between the hand and scene points, m. At least half the voxel diagonal
@@ -159,6 +163,7 @@ impl Default for DetectParams {
             contact_band: 0.004,
             contact_cone_margin_deg: 3.0,
             touch_depth: 0.0015,
+            recentre_concave: true,
             min_aperture: 0.002,
             clearance: 0.004,
             own_radius: 0.006,
