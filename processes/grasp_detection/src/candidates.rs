@@ -275,24 +275,40 @@ fn concave_vertex(points: impl Iterator<Item = (f64, f64, f64)>, half_height: f6
         if y > y_max {
             (x_at_max, y_max) = (x, y);
         }
-        below |= u < -0.5;
-        above |= u > 0.5;
+        below |= u < -0.3;
+        above |= u > 0.3;
     }
-    if count < 10 || !below || !above {
+    if count < MIN_FIT_POINTS || !below || !above {
         return None;
     }
-    let c = ata.cholesky()?.solve(&aty);
+    // A sparse region (a 5 mm map seen at a slant) gets the plain model without the `x^2`
+    // and `x z` terms.
+    let (c1, c2, c5) = if count >= 12 {
+        let c = ata.cholesky()?.solve(&aty);
+        (c[1], c[2], c[5])
+    } else {
+        let a4: nalgebra::SMatrix<f64, 4, 4> = ata.fixed_view::<4, 4>(0, 0).into();
+        let c = a4.cholesky()?.solve(&aty.fixed_rows::<4>(0).into_owned());
+        (c[1], c[2], 0.0)
+    };
     // Back to metres: y = s * (c0 + c1 z/s + c2 z^2/s^2 ...): curvature coefficient c2 / s.
-    let curvature = c[2] / s;
-    if curvature < MIN_CONCAVE_CURVATURE {
+    if c2 / s < MIN_CONCAVE_CURVATURE {
         return None;
     }
     // The vertex at the contact's height along the finger (the largest y there): the cross
     // term tilts the wall's centre line across the face.
     let x_touch = x_at_max / s;
-    let vertex = -(c[1] + c[5] * x_touch) / (2.0 * c[2]) * s;
+    let vertex = -(c1 + c5 * x_touch) / (2.0 * c2) * s;
     (vertex.abs() >= 0.0003 && vertex.abs() <= half_height).then_some(vertex)
 }
+
+/// Fewest contact-region points a wall is fitted to (one more than the plain model's four
+/// coefficients and its offset: a 20 mm face over a 5 mm map's points at a slant).
+const MIN_FIT_POINTS: usize = 6;
+
+/// How often one sample may move onto its wall's vertex: the quadratic fit of a circular wall
+/// whose vertex lies near the face's edge falls short of it, the second fit is centred.
+const MAX_RECENTRINGS: usize = 2;
 
 /// Smallest `c2` (1/m) of a wall that counts as concave across a finger's face: a circle of
 /// radius `r` has `c2 = 1 / (2 r)`, here `r` = 0.15 m.
@@ -435,7 +451,7 @@ pub fn detect_oriented(
         // off-centre, the sample moves sideways (along `a`) onto the wall's vertex and its
         // hands are searched again, once.
         let mut p = p;
-        let mut recentred = false;
+        let mut recentred = 0;
         loop {
             let first = out.len();
             let mut offsets: Vec<(f64, Option<f64>)> = Vec::new();
@@ -828,10 +844,12 @@ pub fn detect_oriented(
                 .filter_map(|&(q, o)| Some((q, o?)))
                 .max_by(|x, y| x.0.total_cmp(&y.0))
                 .map(|o| o.1);
-            if !recentred && let Some(z) = best_offset {
+            if recentred < MAX_RECENTRINGS
+                && let Some(z) = best_offset
+            {
                 out.truncate(first);
                 p += a * z;
-                recentred = true;
+                recentred += 1;
                 stats.recentred += 1;
                 continue;
             }
@@ -890,7 +908,12 @@ mod tests {
             None
         );
         // Too few points, or all on one side of the face.
-        let few: Vec<_> = wall(hole(0.0025)).into_iter().take(8).collect();
+        let few: Vec<_> = wall(hole(0.0025)).into_iter().step_by(60).collect();
+        assert!(
+            few.len() < MIN_FIT_POINTS
+                && few.iter().any(|p| p.2 < -0.003)
+                && few.iter().any(|p| p.2 > 0.003)
+        );
         assert_eq!(concave_vertex(few.into_iter(), half), None);
         let one_side: Vec<_> = wall(hole(0.0025))
             .into_iter()
