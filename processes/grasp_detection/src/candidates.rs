@@ -570,26 +570,22 @@ pub fn detect_oriented(
                     let last = starts.len() - 2;
                     let (a, b) = (bins.clamped(lo, last), bins.clamped(hi, last));
                     let ok = |q: &&SlabPoint| q.y > lo && q.y < hi && q.x <= t;
-                    let ymin = (a..=b)
-                        .filter(|&k| bins.min_segment[k] <= t)
-                        .find_map(|k| {
-                            sorted[starts[k]..starts[k + 1]]
-                                .iter()
-                                .filter(ok)
-                                .map(|q| q.y)
-                                .min_by(f64::total_cmp)
-                        })?;
-                    let ymax = (a..=b)
-                        .rev()
-                        .filter(|&k| bins.min_segment[k] <= t)
-                        .find_map(|k| {
-                            sorted[starts[k]..starts[k + 1]]
-                                .iter()
-                                .filter(ok)
-                                .map(|q| q.y)
-                                .max_by(f64::total_cmp)
-                        })?;
-                    Some((ymin, ymax))
+                    // The first bin in `ks` order with a point, and its lowest or highest y.
+                    let first = |ks: &mut dyn Iterator<Item = usize>, lowest: bool| {
+                        ks.filter(|&k| bins.min_segment[k] <= t).find_map(|k| {
+                            let ys = sorted[starts[k]..starts[k + 1]].iter().filter(ok);
+                            let ys = ys.map(|q| q.y);
+                            if lowest {
+                                ys.min_by(f64::total_cmp)
+                            } else {
+                                ys.max_by(f64::total_cmp)
+                            }
+                        })
+                    };
+                    Some((
+                        first(&mut (a..=b), true)?,
+                        first(&mut (a..=b).rev(), false)?,
+                    ))
                 };
                 // A hand centred at `yc` with its fingers' inner faces `half` from the centre.
                 let place = |yc: f64, half: f64| -> Result<Hand, Blocked> {
