@@ -100,7 +100,8 @@ pub struct DetectStats {
     pub rejected_foreign: usize,
     /// Hands rejected by the antipodal test or the aperture.
     pub rejected_not_antipodal: usize,
-    /// Samples moved sideways onto a concave wall's vertex and searched again.
+    /// Samples moved sideways onto a concave wall's vertex and searched again (the counters
+    /// above include the repeated searches).
     pub recentred: usize,
     /// Candidates returned (best placement per sample and orientation).
     pub candidates: usize,
@@ -449,12 +450,15 @@ pub fn detect_oriented(
         // while the wall is centred under it: a millimetre or two to the side and it rests on
         // one edge, outside the friction cone. When the sample's best hand has such a wall
         // off-centre, the sample moves sideways (along `a`) onto the wall's vertex and its
-        // hands are searched again, once.
+        // hands are searched again, at most `MAX_RECENTRINGS` times.
         let mut p = p;
         let mut recentred = 0;
         loop {
             let first = out.len();
-            let mut offsets: Vec<(f64, Option<f64>)> = Vec::new();
+            let may_move = params.recentre_concave && recentred < MAX_RECENTRINGS;
+            // The best of this pass's hands that rest on a concave wall off-centre:
+            // (`q_gpd`, the sideways offset to its vertex).
+            let mut move_to: Option<(f64, f64)> = None;
             // The slab |z| <= hand_height/2 is the same for every orientation (z = hand axis = a).
             // Every point in it is expressed once in the sample's frame (n, b); per orientation
             // its hand coordinates are then two 2-D dot products.
@@ -811,7 +815,7 @@ pub fn detect_oriented(
                         sample: si,
                     };
                     if best.as_ref().is_none_or(|b| cand.q_gpd > b.q_gpd) {
-                        let offset = if params.recentre_concave {
+                        let offset = if may_move {
                             let z_of = |q: &SlabPoint| (seg[q.idx as usize] - p).dot(&a);
                             (0..2).find_map(|k| {
                                 let sign = if k == 0 { -1.0 } else { 1.0 };
@@ -830,19 +834,15 @@ pub fn detect_oriented(
                     }
                 }
                 if let Some(c) = best {
-                    offsets.push((c.q_gpd, best_offset));
+                    if let Some(z) = best_offset
+                        && move_to.is_none_or(|(q, _)| c.q_gpd >= q)
+                    {
+                        move_to = Some((c.q_gpd, z));
+                    }
                     out.push(c);
                 }
             }
-            // The best of the sample's hands that rest on a concave wall off-centre.
-            let best_offset = offsets
-                .iter()
-                .filter_map(|&(q, o)| Some((q, o?)))
-                .max_by(|x, y| x.0.total_cmp(&y.0))
-                .map(|o| o.1);
-            if recentred < MAX_RECENTRINGS
-                && let Some(z) = best_offset
-            {
+            if let Some((_, z)) = move_to {
                 out.truncate(first);
                 p += a * z;
                 recentred += 1;

@@ -1,7 +1,7 @@
 //! Judges every ranked grasp of a `grasp_detection select --json` replay against a scene's
 //! ground truth, as if each were executed exactly as planned (closed by the motion planner's
 //! squeeze, no lift): which of the ranked grasps would have held (conditions 1-4 of
-//! `operator::truth`).
+//! `operator::truth`; the lift is judged with `min_lift_m` = 0).
 //!
 //!     grasp_detection --config C select --input DUMP --json | tail -1 > replay.json
 //!     cargo run --release -p operator --example judge_grasps -- SCENE TARGET replay.json [SQUEEZE_M]
@@ -26,17 +26,23 @@ fn main() -> anyhow::Result<()> {
         .with_context(|| format!("{}: not a replay JSON line", args[3]))?;
     let (robot, _) =
         robot_model::load_robot_config(Path::new("config/robots/rescue_arm.toml"), &[])?;
-    let judge = GraspJudge::new(&robot, &scene, JudgeParams::default())
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // Executed as planned, with no lift: the rise is not judged.
+    let params = JudgeParams {
+        min_lift_m: 0.0,
+        ..JudgeParams::default()
+    };
+    let judge_in =
+        |s: &Scene| GraspJudge::new(&robot, s, params.clone()).map_err(|e| anyhow::anyhow!("{e}"));
+    let judge = judge_in(&scene)?;
     // The target shifted sideways (along the hand axis) by these, m: how far the grasp is
     // from losing its hold to a map or placement error.
     const SHIFTS: [f64; 4] = [-0.002, -0.001, 0.001, 0.002];
-    let shifted = |axis: &nalgebra::Vector3<f64>, e: f64| -> anyhow::Result<Scene> {
+    let shifted = |axis: &nalgebra::Vector3<f64>, e: f64| {
         let mut s = scene.clone();
         for p in s.primitives.iter_mut().filter(|p| p.label == label) {
             p.world_from_object.translation.vector += axis * e;
         }
-        Ok(s)
+        s
     };
     let finger = robot
         .joint_names()
@@ -50,13 +56,9 @@ fn main() -> anyhow::Result<()> {
         let width = g["width"].as_f64().context("no width")?;
         let mut closed = q.clone();
         closed[finger] = (0.5 * (width - squeeze)).max(0.0);
-        let v = judge.judge(label, &[q.clone(), closed.clone(), closed.clone()]);
-        let failures: Vec<&String> = v
-            .failures
-            .iter()
-            .filter(|f| !f.contains("rise") && !f.contains("lift"))
-            .collect();
-        if failures.is_empty() {
+        let samples = [q.clone(), closed.clone()];
+        let v = judge.judge(label, &samples);
+        if v.success {
             held += 1;
         }
         let vec3 = |k: &str| -> anyhow::Result<nalgebra::Vector3<f64>> {
@@ -87,14 +89,7 @@ fn main() -> anyhow::Result<()> {
             .collect();
         let mut robust = 0;
         for e in SHIFTS {
-            let s = shifted(&axis, e)?;
-            let j = GraspJudge::new(&robot, &s, JudgeParams::default())
-                .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let v = j.judge(label, &[q.clone(), closed.clone(), closed.clone()]);
-            robust += v
-                .failures
-                .iter()
-                .all(|f| f.contains("rise") || f.contains("lift")) as usize;
+            robust += judge_in(&shifted(&axis, e))?.judge(label, &samples).success as usize;
         }
         println!(
             "{i:2} lateral_mm {lateral:?} shifted {robust}/{} q_gpd {:.3} width {:.4} angles {:?} {}",
@@ -108,10 +103,10 @@ fn main() -> anyhow::Result<()> {
                     .map(|x| (x * 10.0).round() / 10.0)
                     .collect::<Vec<_>>())
                 .collect::<Vec<_>>(),
-            if failures.is_empty() {
+            if v.success {
                 "HOLDS".to_string()
             } else {
-                format!("{failures:?}")
+                format!("{:?}", v.failures)
             }
         );
     }
