@@ -38,25 +38,13 @@ const DEPTH: &str = "depth";
 
 /// The camera of a depth frame (`None`: its pose or intrinsics are not usable).
 fn view_of(f: &DepthFrame) -> Option<ViewCamera> {
-    let p = &f.world_from_camera;
-    let [x, y, z, w] = p.rotation_xyzw;
-    let q = nalgebra::Quaternion::new(w, x, y, z);
     let k = &f.intrinsics;
     let intrinsics = [k.fx, k.fy, k.cx, k.cy];
-    let finite = q
-        .coords
-        .iter()
-        .chain(&p.translation_m)
-        .chain(&intrinsics)
-        .all(|v| v.is_finite());
-    if !finite || q.norm() < 1e-9 || f.width == 0 || f.height == 0 {
+    if !intrinsics.iter().all(|v| v.is_finite()) || f.width == 0 || f.height == 0 {
         return None;
     }
     Some(ViewCamera {
-        world_from_camera: nalgebra::Isometry3::from_parts(
-            nalgebra::Translation3::from(p.translation_m),
-            nalgebra::UnitQuaternion::from_quaternion(q),
-        ),
+        world_from_camera: camera_ingest::pose_from_message(&f.world_from_camera)?,
         intrinsics,
         size: [f.width, f.height],
     })
