@@ -574,22 +574,26 @@ pub fn detect_oriented(
                     let last = starts.len() - 2;
                     let (a, b) = (bins.clamped(lo, last), bins.clamped(hi, last));
                     let ok = |q: &&SlabPoint| q.y > lo && q.y < hi && q.x <= t;
-                    // The first bin in `ks` order with a point, and its lowest or highest y.
-                    let first = |ks: &mut dyn Iterator<Item = usize>, lowest: bool| {
-                        ks.filter(|&k| bins.min_segment[k] <= t).find_map(|k| {
-                            let ys = sorted[starts[k]..starts[k + 1]].iter().filter(ok);
-                            let ys = ys.map(|q| q.y);
-                            if lowest {
-                                ys.min_by(f64::total_cmp)
-                            } else {
-                                ys.max_by(f64::total_cmp)
-                            }
-                        })
-                    };
-                    Some((
-                        first(&mut (a..=b), true)?,
-                        first(&mut (a..=b).rev(), false)?,
-                    ))
+                    let ymin = (a..=b)
+                        .filter(|&k| bins.min_segment[k] <= t)
+                        .find_map(|k| {
+                            sorted[starts[k]..starts[k + 1]]
+                                .iter()
+                                .filter(ok)
+                                .map(|q| q.y)
+                                .min_by(f64::total_cmp)
+                        })?;
+                    let ymax = (a..=b)
+                        .rev()
+                        .filter(|&k| bins.min_segment[k] <= t)
+                        .find_map(|k| {
+                            sorted[starts[k]..starts[k + 1]]
+                                .iter()
+                                .filter(ok)
+                                .map(|q| q.y)
+                                .max_by(f64::total_cmp)
+                        })?;
+                    Some((ymin, ymax))
                 };
                 // A hand centred at `yc` with its fingers' inner faces `half` from the centre.
                 let place = |yc: f64, half: f64| -> Result<Hand, Blocked> {
@@ -626,7 +630,8 @@ pub fn detect_oriented(
                     Ok(Hand { t, x_front })
                 };
                 let mut best: Option<Candidate> = None;
-                let mut best_offset: Option<f64> = None;
+                // Where the best hand's fingers closed: (ymin, ymax, lo, hi, x_front, t).
+                let mut best_at: Option<(f64, f64, f64, f64, f64, f64)> = None;
                 for j in 0..params.num_finger_placements {
                     stats.hands_evaluated += 1;
                     let y0 = -w / 2.0 + w * (j as f64 + 0.5) / params.num_finger_placements as f64;
@@ -815,24 +820,45 @@ pub fn detect_oriented(
                         sample: si,
                     };
                     if best.as_ref().is_none_or(|b| cand.q_gpd > b.q_gpd) {
-                        let offset = if may_move {
+                        best = Some(cand);
+                        best_at = Some((ymin, ymax, lo, hi, h.x_front, h.t));
+                    }
+                }
+                // Whether the orientation's best hand rests on a concave wall off its vertex:
+                // its contact regions (as above) fitted across the face, once.
+                let best_offset =
+                    best_at
+                        .filter(|_| may_move)
+                        .and_then(|(ymin, ymax, lo, hi, x0, t)| {
+                            let band = params.contact_band;
+                            let (left, right): (&[SlabPoint], &[SlabPoint]) =
+                                if ymin + band >= ymax - band {
+                                    (slice(ymin, ymax), &[])
+                                } else {
+                                    (slice(ymin, ymin + band), slice(ymax - band, ymax))
+                                };
+                            let side_of = |y: f64| {
+                                if y <= ymin + band {
+                                    Some(0)
+                                } else if y >= ymax - band {
+                                    Some(1)
+                                } else {
+                                    None
+                                }
+                            };
                             let z_of = |q: &SlabPoint| (seg[q.idx as usize] - p).dot(&a);
                             (0..2).find_map(|k| {
                                 let sign = if k == 0 { -1.0 } else { 1.0 };
                                 concave_vertex(
-                                    band_points()
-                                        .filter(|q| side_of(q) == Some(k))
+                                    left.iter()
+                                        .chain(right.iter())
+                                        .filter(|q| q.y > lo && q.y < hi && q.x >= x0 && q.x <= t)
+                                        .filter(|q| side_of(q.y) == Some(k))
                                         .map(|q| (q.x, sign * q.y, z_of(q))),
                                     half_h,
                                 )
                             })
-                        } else {
-                            None
-                        };
-                        best = Some(cand);
-                        best_offset = offset;
-                    }
-                }
+                        });
                 if let Some(c) = best {
                     if let Some(z) = best_offset
                         && move_to.is_none_or(|(q, _)| c.q_gpd >= q)
