@@ -20,6 +20,11 @@
 //!   nearest other instance is less than one voxel farther than their own (they straddle a
 //!   contact, e.g. a box standing on the table) have no well-defined ground truth and are
 //!   left out; the purity including them is reported as `segment_purity_with_contacts`.
+//!   Purity does not see an object whose voxels went into another object's label (a rope
+//!   taking the ground's label has purity 1): per object, `precision` is the share of its
+//!   majority label's voxels that lie on it, and `own_share` the share of its voxels in its
+//!   largest label of its own (at least half of whose voxels lie on it: what a click on the
+//!   object selects); their mean is `own_label_purity`.
 
 use std::path::Path;
 
@@ -86,6 +91,14 @@ pub struct ObjectPurity {
     pub majority_label: u32,
     /// Share of its voxels with that label.
     pub purity: f64,
+    /// Share of that label's voxels that lie on the object (1 when the label is the object's
+    /// alone; low when the object went into another's label, the ground's say, which purity
+    /// does not see).
+    pub precision: f64,
+    /// Share of its voxels in its largest *own* label, one at least half of whose voxels lie
+    /// on the object: what a click on the object selects. Equals `purity` unless the
+    /// majority label is mostly another object's.
+    pub own_share: f64,
     /// Share of its voxels without a label.
     pub unlabelled: f64,
     /// The other labels among its voxels, `(label, share)`, largest first (at most 3).
@@ -115,6 +128,9 @@ pub struct RunReport {
     pub segment_purity: f64,
     /// Mean purity counting also the voxels within one voxel of another object (contacts).
     pub segment_purity_with_contacts: f64,
+    /// Mean of the objects' `own_share` (as purity, with a label that is mostly another
+    /// object's counting as none).
+    pub own_label_purity: f64,
     /// Per object.
     pub objects: Vec<ObjectPurity>,
     /// Map segments with surface voxels.
@@ -506,7 +522,8 @@ pub fn view_poses(center: Vec3, distance: f64, n: usize) -> Result<Vec<Rigid>, E
         .collect()
 }
 
-/// Runs one evaluation: fuses the views with noise on or off and labels from `labels`.
+/// Runs one evaluation: fuses the ring of views ([`view_poses`], `opts.views` at
+/// `opts.distance_m`) with noise on or off and labels from `labels`.
 pub fn run(
     scene_path: &Path,
     opts: &EvalOptions,
@@ -514,12 +531,44 @@ pub fn run(
     labels: LabelSource,
 ) -> Result<RunReport, EvalError> {
     let scene = Scene::load(scene_path)?;
-    let objects = objects_sphere(&scene)
+    let aoi = eval_area(&scene, scene_path, opts)?;
+    let poses = view_poses(aoi.center, opts.distance_m, opts.views)?;
+    fuse(&scene, aoi, opts, noise, labels, &poses)
+}
+
+/// The area of interest of an evaluation: the objects' bounding sphere plus the margin.
+fn eval_area(scene: &Scene, scene_path: &Path, opts: &EvalOptions) -> Result<Sphere, EvalError> {
+    let objects = objects_sphere(scene)
         .ok_or_else(|| EvalError::NoObjects(scene_path.display().to_string()))?;
-    let aoi = Sphere {
+    Ok(Sphere {
         center: objects.center,
         radius: objects.radius + opts.aoi_margin_m as f32,
-    };
+    })
+}
+
+/// As [`run`], with the camera poses (world from camera optical frame) given: a sweep of
+/// consecutive frames, as the arm takes them, instead of the ring (`opts.views` and
+/// `opts.distance_m` are not used).
+pub fn run_views(
+    scene_path: &Path,
+    opts: &EvalOptions,
+    noise: bool,
+    labels: LabelSource,
+    poses: &[Rigid],
+) -> Result<RunReport, EvalError> {
+    let scene = Scene::load(scene_path)?;
+    let aoi = eval_area(&scene, scene_path, opts)?;
+    fuse(&scene, aoi, opts, noise, labels, poses)
+}
+
+fn fuse(
+    scene: &Scene,
+    aoi: Sphere,
+    opts: &EvalOptions,
+    noise: bool,
+    labels: LabelSource,
+    poses: &[Rigid],
+) -> Result<RunReport, EvalError> {
     let camera = CameraModel::D435_SIM_640X480;
     let noise_cfg = if noise {
         NoiseConfig {
@@ -529,7 +578,7 @@ pub fn run(
     } else {
         NoiseConfig::disabled()
     };
-    let mut sim = SimCamera::new(&scene, camera, noise_cfg, SensorConfig::default())?;
+    let mut sim = SimCamera::new(scene, camera, noise_cfg, SensorConfig::default())?;
     let mut seg_cfg = segmentation::SegmentationConfig::default();
     // Diagnostics: `FUSION_EVAL_SEGMENTATION_SET="key=value;key=value"` overrides keys.
     if let Some(set) = std::env::var_os("FUSION_EVAL_SEGMENTATION_SET") {
@@ -551,7 +600,6 @@ pub fn run(
     let (lw, lh) = (w / 2, h / 2);
     let mut label_img = vec![0u16; lw * lh];
     let k = Pinhole::from_message(&camera.intrinsics());
-    let poses = view_poses(aoi.center, opts.distance_m, opts.views)?;
     let mut integrate_s = 0.0;
     let trace = std::env::var_os("FUSION_EVAL_TRACE").is_some();
     let (mut frame_purity_sum, mut frame_purity_n) = (0.0, 0usize);
@@ -644,11 +692,11 @@ pub fn run(
         integrate_s += t0.elapsed().as_secs_f64();
         if trace {
             trace_frame(
-                &scene, &map, i, &label_img, label_k.0, label_k.1, &truth, &depth, &dv,
+                scene, &map, i, &label_img, label_k.0, label_k.1, &truth, &depth, &dv,
             );
         }
         if let Some(p) = frame_purity(
-            &scene,
+            scene,
             &label_img,
             label_k.0,
             label_k.1,
@@ -664,7 +712,7 @@ pub fn run(
         min: aoi.center.map(|v| v - aoi.radius),
         max: aoi.center.map(|v| v + aoi.radius),
     };
-    let truth_surface = TruthSurface::new(&scene, &region);
+    let truth_surface = TruthSurface::new(scene, &region);
     // Surface accuracy.
     let mut scratch = crate::grid::Padded::default();
     let mut pts = Vec::new();
@@ -739,6 +787,13 @@ pub fn run(
         }
     }
     let purities = |h: &Histograms| {
+        // Voxels per map label, over every instance (the support's too).
+        let mut label_total: std::collections::BTreeMap<u32, usize> = Default::default();
+        for hist in h.values() {
+            for (l, c) in hist {
+                *label_total.entry(*l).or_insert(0) += c;
+            }
+        }
         let mut out = Vec::new();
         for (inst, hist) in h {
             let Some(instance) = scene.instance(*inst) else {
@@ -764,12 +819,24 @@ pub fn run(
                 .collect();
             others.sort_by(|a, b| b.1.total_cmp(&a.1));
             others.truncate(3);
+            let own = hist
+                .iter()
+                .filter(|(l, c)| **l != 0 && 2 * **c >= label_total[*l])
+                .map(|(_, c)| *c)
+                .max()
+                .unwrap_or(0);
             out.push(ObjectPurity {
                 name: instance.name.clone(),
                 instance: *inst,
                 voxels: total,
                 majority_label: majority,
                 purity: count as f64 / total as f64,
+                precision: if majority == 0 {
+                    0.0
+                } else {
+                    count as f64 / label_total[&majority] as f64
+                },
+                own_share: own as f64 / total as f64,
                 unlabelled: hist.get(&0).copied().unwrap_or(0) as f64 / total as f64,
                 others,
             });
@@ -782,6 +849,11 @@ pub fn run(
         (out, mean)
     };
     let (objects_out, purity) = purities(&per_instance);
+    let own_label_purity = if objects_out.is_empty() {
+        f64::NAN
+    } else {
+        objects_out.iter().map(|o| o.own_share).sum::<f64>() / objects_out.len() as f64
+    };
     let (_, purity_with_contacts) = purities(&all_instance);
     let frame_object_coverage: Vec<(String, f64)> = coverage
         .iter()
@@ -811,6 +883,7 @@ pub fn run(
         outliers,
         segment_purity: purity,
         segment_purity_with_contacts: purity_with_contacts,
+        own_label_purity,
         objects: objects_out,
         map_segments,
         blocks: map.slot_count(),

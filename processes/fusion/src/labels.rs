@@ -12,7 +12,12 @@
 //!    already carried a label) and `m*` the label with the largest `c(s, m*)` (ties: the
 //!    smaller label). `s` takes `m*` when `c(s, m*) >= match_min_voxels` and
 //!    `c(s, m*) >= match_min_overlap * L_s`. Several frame segments may take the same label
-//!    (an object split by an occluder stays one object).
+//!    (an object split by an occluder stays one object). A segment that is not the *holder*
+//!    of `m*` (another segment of the frame overlaps `m*` more) takes it only when
+//!    `c(s, m*) >= match_min_share * n_s` (`n_s`: its band voxels): an object first glimpsed
+//!    inside its neighbour's segment (entering at the image border, say) keeps only a few
+//!    voxels of the neighbour's label, and would otherwise inherit that label for good,
+//!    since the next frames match its own segment to the few voxels it already carries.
 //! 2. **Propagation.** A segment that matches nothing gets a new label (labels are never
 //!    reused) when it has at least `new_segment_min_voxels` band voxels; smaller ones leave
 //!    their voxels unchanged.
@@ -52,6 +57,9 @@ pub struct LabelParams {
     pub match_min_overlap: f32,
     /// Smallest overlap (voxels) that counts as a match.
     pub match_min_voxels: u32,
+    /// Share of a frame segment's band voxels its best label must hold when another segment
+    /// of the frame overlaps that label more (0: no such condition).
+    pub match_min_share: f32,
     /// Smallest unmatched segment (band voxels) that gets a new label.
     pub new_segment_min_voxels: u32,
     /// Share of a label's voxels in the frame one segment must hold to cover it.
@@ -85,6 +93,7 @@ impl Default for LabelParams {
             max_confidence: 20.0,
             match_min_overlap: 0.3,
             match_min_voxels: 8,
+            match_min_share: 0.5,
             new_segment_min_voxels: 20,
             merge_min_coverage: 0.6,
             merge_min_voxels: 30,
@@ -120,6 +129,12 @@ impl LabelParams {
             if !(v.is_finite() && v > 0.0 && v <= 1.0) {
                 return bad(k, format!("expected a share in (0, 1], found {v}"));
             }
+        }
+        if !(self.match_min_share.is_finite() && (0.0..=1.0).contains(&self.match_min_share)) {
+            return bad(
+                "match_min_share",
+                format!("expected a share in [0, 1], found {}", self.match_min_share),
+            );
         }
         if !(self.merge_separation_weight.is_finite() && self.merge_separation_weight >= 0.0) {
             return bad(
@@ -274,17 +289,16 @@ impl Labeller {
             *self.scratch_v.entry(o.map).or_insert(0) += o.count;
         }
         self.scratch_owner.clear();
-        // With one-to-one matching: the segment that overlaps each label most claims it.
+        // The holder of each label: the segment that overlaps it most (ties: the smaller
+        // segment). With one-to-one matching it claims the label.
         self.scratch_claim.clear();
-        if params.one_to_one {
-            for o in overlaps.iter() {
-                let e = self
-                    .scratch_claim
-                    .entry(o.map)
-                    .or_insert((o.frame, o.count));
-                if o.count > e.1 {
-                    *e = (o.frame, o.count);
-                }
+        for o in overlaps.iter() {
+            let e = self
+                .scratch_claim
+                .entry(o.map)
+                .or_insert((o.frame, o.count));
+            if o.count > e.1 {
+                *e = (o.frame, o.count);
             }
         }
         let mut i = 0;
@@ -299,13 +313,14 @@ impl Labeller {
             let mine = &overlaps[start..i];
             let labelled: u32 = mine.iter().map(|o| o.count).sum();
             let claim = &self.scratch_claim;
-            let best = mine
-                .iter()
-                .find(|o| !params.one_to_one || claim.get(&o.map).is_some_and(|&(f, _)| f == s));
+            let held = |m: u32| claim.get(&m).is_some_and(|&(f, _)| f == s);
+            let best = mine.iter().find(|o| !params.one_to_one || held(o.map));
             let label = match best {
                 Some(best)
                     if best.count >= params.match_min_voxels
-                        && best.count as f32 >= params.match_min_overlap * labelled as f32 =>
+                        && best.count as f32 >= params.match_min_overlap * labelled as f32
+                        && (held(best.map)
+                            || best.count as f32 >= params.match_min_share * n_s as f32) =>
                 {
                     best.map
                 }
@@ -590,6 +605,51 @@ mod tests {
     }
 
     #[test]
+    fn a_glimpse_inside_the_neighbours_segment_does_not_hand_its_label_on() {
+        // Frame 1 of an object entering the image had it inside the ground's segment: 30 of
+        // its voxels carry the ground's label 2. Now it is a segment of its own (3, 120 band
+        // voxels), while the ground's segment (1) holds label 2 on 900 voxels.
+        let frame = |p: &LabelParams| {
+            let (mut l, mut next, mut m) = (Labeller::new(), 9, Matching::default());
+            let mut o = vec![ov(1, 2, 900), ov(3, 2, 30)];
+            l.match_frame(p, &mut o, &[(1, 1500), (3, 120)], &[], &mut next, 8, &mut m);
+            m
+        };
+        let m = frame(&params());
+        assert_eq!(m.label_of(1), 2, "the holder keeps its label");
+        assert_eq!(m.label_of(3), 9, "30 of 120 voxels: a new object");
+        let off = frame(&LabelParams {
+            match_min_share: 0.0,
+            ..params()
+        });
+        assert_eq!(
+            off.label_of(3),
+            2,
+            "without the share, it inherits the ground's label"
+        );
+        // A part of an object cut in two by an occluder: it is not the label's holder, but
+        // most of its voxels carry the label, so it keeps it.
+        let (mut l, mut next, mut m) = (Labeller::new(), 9, Matching::default());
+        let mut o = vec![ov(1, 4, 300), ov(2, 4, 80)];
+        l.match_frame(
+            &params(),
+            &mut o,
+            &[(1, 320), (2, 100)],
+            &[],
+            &mut next,
+            8,
+            &mut m,
+        );
+        assert_eq!((m.label_of(1), m.label_of(2)), (4, 4));
+        // The holder itself needs no share (an object growing into view: most of its band
+        // voxels are new).
+        let (mut l, mut next, mut m) = (Labeller::new(), 9, Matching::default());
+        let mut o = vec![ov(1, 4, 40)];
+        l.match_frame(&params(), &mut o, &[(1, 400)], &[], &mut next, 8, &mut m);
+        assert_eq!(m.label_of(1), 4);
+    }
+
+    #[test]
     fn labels_that_keep_coinciding_are_merged() {
         let mut l = Labeller::new();
         let mut next = 10;
@@ -742,5 +802,10 @@ mod tests {
             ..LabelParams::default()
         };
         assert_eq!(bad.validate().unwrap_err().0, "merge_min_coverage");
+        let bad = LabelParams {
+            match_min_share: 1.5,
+            ..LabelParams::default()
+        };
+        assert_eq!(bad.validate().unwrap_err().0, "match_min_share");
     }
 }

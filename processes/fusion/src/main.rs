@@ -822,7 +822,7 @@ fn eval(
         let r = run(scene, &opts, noise, labels)
             .with_context(|| format!("evaluating {}", scene.display()))?;
         eprintln!(
-            "{:<5} noise, {:<12} labels: {} points, surface MAD {:.3} mm (median {:.3}, p95 {:.3}, {} beyond {} mm), purity {:.3} over {} objects ({:.3} with contact voxels; label images {:.3}), {} map segments, {:.2} ms/frame",
+            "{:<5} noise, {:<12} labels: {} points, surface MAD {:.3} mm (median {:.3}, p95 {:.3}, {} beyond {} mm), purity {:.3} over {} objects ({:.3} with contact voxels; own labels {:.3}; label images {:.3}), {} map segments, {:.2} ms/frame",
             if noise { "D435" } else { "no" },
             format!("{labels:?}"),
             r.points,
@@ -834,14 +834,22 @@ fn eval(
             r.segment_purity,
             r.objects.len(),
             r.segment_purity_with_contacts,
+            r.own_label_purity,
             r.frame_object_purity,
             r.map_segments,
             r.integrate_ms
         );
         for o in &r.objects {
             eprintln!(
-                "    {:<16} {:>6} voxels, label {:>4}, purity {:.3}, unlabelled {:.3}, other labels {:?}",
-                o.name, o.voxels, o.majority_label, o.purity, o.unlabelled, o.others
+                "    {:<16} {:>6} voxels, label {:>4}, purity {:.3}, precision {:.3}, own {:.3}, unlabelled {:.3}, other labels {:?}",
+                o.name,
+                o.voxels,
+                o.majority_label,
+                o.purity,
+                o.precision,
+                o.own_share,
+                o.unlabelled,
+                o.others
             );
         }
         reports.push(r);
