@@ -17,7 +17,10 @@
 //!    face on a convex surface makes one patch, on a concave one, such as a ring's inner side,
 //!    it rests on two separate ones at its edges). A patch's contact is the centre of its
 //!    deepest face points, backed off along the finger's closing travel to where it first
-//!    touched the surface. The finger holds when its push lies in the convex cone spanned by
+//!    touched the surface. A face point whose closing travel took it through a wall and out
+//!    of it (the simulation squeezes a finger through a pipe's 4 mm wall into its bore; a
+//!    real finger stops on the wall) is read where it first touched instead: its depth is the
+//!    travel past that touch. The finger holds when its push lies in the convex cone spanned by
 //!    the friction cones (`friction_cone_deg`) about the object's outward normals at its
 //!    contacts: every contact force can then stay inside its cone. With one contact this is
 //!    the two-contact test of GPD's labels (Nguyen's force-closure condition for two soft
@@ -326,6 +329,8 @@ impl<'r> GraspJudge<'r> {
         }
         v.closed_sample = Some(closed);
         v.closed_opening_m = Some(2.0 * finger[closed]);
+        // How far each finger travelled from the widest opening to the close.
+        let travel = finger[peak] - finger[closed];
         let Ok(poses) = self.robot.forward_kinematics(&qs[closed]) else {
             v.failures.push("forward kinematics failed".into());
             return v;
@@ -337,6 +342,9 @@ impl<'r> GraspJudge<'r> {
         let mut others = std::collections::BTreeSet::new();
         for (k, &(link, sign)) in self.finger_links.iter().enumerate() {
             let pose = poses[link];
+            // The direction from the object to this finger: the finger's closing axis
+            // reversed (the face pushes along -sign * y).
+            let to_finger = pose.rotation * (Vector3::y() * sign);
             const N: usize = 9;
             let mut face = Vec::with_capacity(N * N);
             for i in 0..N {
@@ -346,7 +354,7 @@ impl<'r> GraspJudge<'r> {
                     let z =
                         p.face_z_m[0] + (p.face_z_m[1] - p.face_z_m[0]) * j as f64 / (N - 1) as f64;
                     let pt = pose * Point3::new(x, 0.0, z);
-                    face.push((self.distance_to(target, &pt), pt));
+                    face.push(self.face_point(target, &pt, &to_finger, travel));
                     if let Some((l, od)) = self.nearest_other(target, &pt)
                         && od < -p.contact_tolerance_m
                     {
@@ -369,9 +377,6 @@ impl<'r> GraspJudge<'r> {
                     self.name(target)
                 ));
             }
-            // The direction from the object to this finger: the finger's closing axis
-            // reversed (the face pushes along -sign * y).
-            let to_finger = pose.rotation * (Vector3::y() * sign);
             let touches: Vec<Touch> = contact_patches(&face, N, best + p.contact_depth_m)
                 .iter()
                 .map(|patch| self.touch(target, &face, patch, &to_finger))
@@ -443,6 +448,61 @@ impl<'r> GraspJudge<'r> {
         v.success = v.failures.is_empty();
         v.single_contact_success = v.success && !single_off;
         v
+    }
+
+    /// A face point at the close (`p`) as the contact test reads it: its signed distance to
+    /// the object and `p`; but when its closing travel (from `p + to_finger * travel`, the
+    /// widest opening, to `p`) entered the object and left it again, it passed through a
+    /// wall, which a real finger does not: then minus the travel past its first touch, and
+    /// the touch point. The path is walked in steps of at most 1 mm and never more than the
+    /// distance to the object's surface, so no wall is skipped; the entry is bisected.
+    fn face_point(
+        &self,
+        target: u16,
+        p: &Point3<f64>,
+        to_finger: &Vector3<f64>,
+        travel: f64,
+    ) -> (f64, Point3<f64>) {
+        let closed = (self.distance_to(target, p), *p);
+        let at = |t: f64| p + to_finger * t;
+        let step = |d: f64| d.abs().clamp(1e-4, 1e-3);
+        // From the opening to the first entry.
+        let (mut t, mut d) = (travel, self.distance_to(target, &at(travel)));
+        if d <= 0.0 {
+            return closed;
+        }
+        loop {
+            if t <= 0.0 {
+                return closed;
+            }
+            let next = (t - step(d)).max(0.0);
+            let dn = self.distance_to(target, &at(next));
+            if dn <= 0.0 {
+                let (mut inside, mut outside) = (next, t);
+                for _ in 0..30 {
+                    let mid = 0.5 * (inside + outside);
+                    if self.distance_to(target, &at(mid)) <= 0.0 {
+                        inside = mid;
+                    } else {
+                        outside = mid;
+                    }
+                }
+                (t, d) = (next, dn);
+                let entry = outside;
+                // Through the material towards the close: out again?
+                loop {
+                    if d > 0.0 {
+                        return (-entry, at(entry));
+                    }
+                    if t <= 0.0 {
+                        return closed;
+                    }
+                    t = (t - step(d)).max(0.0);
+                    d = self.distance_to(target, &at(t));
+                }
+            }
+            (t, d) = (next, dn);
+        }
     }
 
     /// One contact patch of a finger face: its contact at the centre of its deepest points
@@ -754,6 +814,53 @@ mod tests {
             "{v:?}"
         );
         assert!(v.normal_angle_deg[0].unwrap() < 1.0, "{v:?}");
+    }
+
+    /// The simulation squeezes a finger through a pipe's 4.4 mm wall into its bore (a
+    /// 44.2 mm pipe closed to 35.5 mm, off centre by 1 mm, its axis 5 mm short of the
+    /// fingertips, as in a scenario run): that face first touched the outside at the pipe's
+    /// widest line, along the closing axis. Read where the face ended, its deepest points lie
+    /// where it crosses the middle of the wall, 25-35 deg up the pipe, and the grasp failed.
+    #[test]
+    fn a_finger_squeezed_through_a_pipe_wall_touched_its_outside() {
+        let (robot, home) = robot();
+        let closed = with_fingers(&robot, &home, 0.01775);
+        let poses = robot.forward_kinematics(&closed).unwrap();
+        let left = poses[robot.link_index("finger_left_link").unwrap()];
+        let face =
+            |link: &str| poses[robot.link_index(link).unwrap()] * Point3::new(0.0, 0.0, 0.055);
+        // 1 mm towards the right finger: the right face ends in the bore (16.75 mm from the
+        // axis, the bore's radius is 17.7 mm), the left one in the wall (18.75 mm).
+        let centre = nalgebra::center(&face("finger_left_link"), &face("finger_right_link"))
+            - left.rotation * Vector3::y() * 0.001;
+        // The pipe's axis (the cylinder's z) along the faces' width (the finger links' x).
+        let rotation = poses[robot.link_index("gripper_base_link").unwrap()].rotation
+            * nalgebra::UnitQuaternion::from_axis_angle(
+                &Vector3::y_axis(),
+                std::f64::consts::FRAC_PI_2,
+            );
+        let scene = one_block(
+            "shape = \"cylinder\"\nradius_m = 0.0221\ninner_radius_m = 0.0177\nlength_m = 0.16",
+            &centre,
+            &rotation,
+        );
+        let params = JudgeParams {
+            min_lift_m: 0.0,
+            ..JudgeParams::default()
+        };
+        let judge = GraspJudge::new(&robot, &scene, params).unwrap();
+        let v = judge.judge(
+            judge.label_of("block").unwrap(),
+            &[with_fingers(&robot, &home, 0.04), closed.clone(), closed],
+        );
+        assert!(v.success, "{v:?}");
+        // Within the face grid's 7.5 mm spacing of the widest line.
+        assert!(v.normal_angle_deg.iter().all(|a| a.unwrap() < 5.0), "{v:?}");
+        // The right face travelled up to 5.35 mm past its first touch.
+        assert!(
+            (v.face_distance_m[1].unwrap() + 0.00535).abs() < 5e-4,
+            "{v:?}"
+        );
     }
 
     /// A flat finger inside a ring's bore rests on the concave inner wall at its two edges,
