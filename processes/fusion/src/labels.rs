@@ -604,48 +604,44 @@ mod tests {
         assert!(m.merges.is_empty());
     }
 
+    /// One frame on a fresh labeller (next label 9).
+    fn one_frame(p: &LabelParams, overlaps: &[Overlap], segments: &[(u16, u32)]) -> Matching {
+        let (mut l, mut next, mut m) = (Labeller::new(), 9, Matching::default());
+        let mut o = overlaps.to_vec();
+        l.match_frame(p, &mut o, segments, &[], &mut next, 8, &mut m);
+        m
+    }
+
     #[test]
     fn a_glimpse_inside_the_neighbours_segment_does_not_hand_its_label_on() {
         // Frame 1 of an object entering the image had it inside the ground's segment: 30 of
         // its voxels carry the ground's label 2. Now it is a segment of its own (3, 120 band
         // voxels), while the ground's segment (1) holds label 2 on 900 voxels.
-        let frame = |p: &LabelParams| {
-            let (mut l, mut next, mut m) = (Labeller::new(), 9, Matching::default());
-            let mut o = vec![ov(1, 2, 900), ov(3, 2, 30)];
-            l.match_frame(p, &mut o, &[(1, 1500), (3, 120)], &[], &mut next, 8, &mut m);
-            m
-        };
-        let m = frame(&params());
+        let glimpse = [ov(1, 2, 900), ov(3, 2, 30)];
+        let segments = [(1, 1500), (3, 120)];
+        let m = one_frame(&params(), &glimpse, &segments);
         assert_eq!(m.label_of(1), 2, "the holder keeps its label");
         assert_eq!(m.label_of(3), 9, "30 of 120 voxels: a new object");
-        let off = frame(&LabelParams {
+        let off = LabelParams {
             match_min_share: 0.0,
             ..params()
-        });
+        };
         assert_eq!(
-            off.label_of(3),
+            one_frame(&off, &glimpse, &segments).label_of(3),
             2,
             "without the share, it inherits the ground's label"
         );
         // A part of an object cut in two by an occluder: it is not the label's holder, but
         // most of its voxels carry the label, so it keeps it.
-        let (mut l, mut next, mut m) = (Labeller::new(), 9, Matching::default());
-        let mut o = vec![ov(1, 4, 300), ov(2, 4, 80)];
-        l.match_frame(
+        let m = one_frame(
             &params(),
-            &mut o,
+            &[ov(1, 4, 300), ov(2, 4, 80)],
             &[(1, 320), (2, 100)],
-            &[],
-            &mut next,
-            8,
-            &mut m,
         );
         assert_eq!((m.label_of(1), m.label_of(2)), (4, 4));
         // The holder itself needs no share (an object growing into view: most of its band
         // voxels are new).
-        let (mut l, mut next, mut m) = (Labeller::new(), 9, Matching::default());
-        let mut o = vec![ov(1, 4, 40)];
-        l.match_frame(&params(), &mut o, &[(1, 400)], &[], &mut next, 8, &mut m);
+        let m = one_frame(&params(), &[ov(1, 4, 40)], &[(1, 400)]);
         assert_eq!(m.label_of(1), 4);
     }
 
