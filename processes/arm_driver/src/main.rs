@@ -210,12 +210,6 @@ fn main() -> anyhow::Result<()> {
             }
         })
         .context("starting the trajectory check thread")?;
-    if let Err(e) = canbus::set_realtime_priority(config.realtime_priority) {
-        tracing::warn!(
-            "cannot run with SCHED_FIFO priority {}: {e}; the driver runs with normal scheduling",
-            config.realtime_priority
-        );
-    }
     let rt = Runtime::from_env("arm_driver").context("joining the pipeline")?;
     let trajectories = rt.subscriber::<JointTrajectory>("trajectory")?;
     let operator = rt.subscriber::<OperatorCommand>("operator_commands")?;
@@ -244,8 +238,17 @@ fn main() -> anyhow::Result<()> {
         sync_rate_hz = config.sync_rate_hz,
         "driving"
     );
-    // Everything the loop needs is mapped now: pin it before the first cycle.
+    // Everything the loop needs is mapped now: pin it before the first cycle. Locking
+    // faults every page in (about 0.1 s in the test VM); it runs before the loop turns
+    // real-time, so it does not hold the CPU from other SCHED_FIFO processes (the
+    // simulated drives on the same computer) for that long.
     canbus::lock_memory_if(config.lock_memory);
+    if let Err(e) = canbus::set_realtime_priority(config.realtime_priority) {
+        tracing::warn!(
+            "cannot run with SCHED_FIFO priority {}: {e}; the driver runs with normal scheduling",
+            config.realtime_priority
+        );
+    }
     let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
     let mut next_heartbeat = Instant::now();
     // The pipeline inputs are checked at most once per millisecond, not on every wake-up

@@ -137,12 +137,6 @@ fn main() -> anyhow::Result<()> {
         .validate(shared_types::MAX_JOINTS)
         .map_err(|e| anyhow::anyhow!("{}: {e}", network_path.display()))?;
 
-    if let Err(e) = canbus::set_realtime_priority(config.realtime_priority) {
-        tracing::warn!(
-            "cannot run with SCHED_FIFO priority {}: {e}; the simulator runs with normal scheduling",
-            config.realtime_priority
-        );
-    }
     let rt = Runtime::from_env("joint_sim").context("joining the pipeline")?;
     let prefix = rt.config().config.pipeline.service_prefix.clone();
     let mut bus = canbus::open_bus(&config.can, rt.node(), &prefix)
@@ -160,7 +154,15 @@ fn main() -> anyhow::Result<()> {
         bus = ?config.can.bus,
         "simulating"
     );
+    // Locking faults every page in: before turning real-time, so that the driver's loop on
+    // the same computer is not held up meanwhile.
     canbus::lock_memory_if(config.lock_memory);
+    if let Err(e) = canbus::set_realtime_priority(config.realtime_priority) {
+        tracing::warn!(
+            "cannot run with SCHED_FIFO priority {}: {e}; the simulator runs with normal scheduling",
+            config.realtime_priority
+        );
+    }
     rt.set_state(HealthState::Running, "");
     let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
     let mut next_heartbeat = Instant::now();

@@ -807,8 +807,12 @@ pub fn sync_1khz_bus_load(bus: BusUnderTest, max_missed_fraction: f64) {
             ..RigOptions::default()
         },
     );
-    // The monitor checking the cycle keeps up too (below the driver and the drives).
-    let _ = canbus::set_realtime_priority(20);
+    // The monitor (this thread) keeps normal scheduling: its socket's 1 MiB receive buffer
+    // holds about 50 ms of this traffic and it drains every 5 ms. At SCHED_FIFO, even below
+    // the driver and the drives, its busy stretches (the checks below run over some 60 000
+    // frames) starve ksoftirqd, which delivers the frames once the kernel defers its receive
+    // softirq: in the VM a 30 ms busy loop at FIFO 20 cost 39 missed cycles, the same loop
+    // at normal priority none (CI saw 1 and a run of 7 at the end of the window).
     rig.drain_interval = Duration::from_millis(5);
     let start: Vec<f64> = rig.latest_state().positions().to_vec();
     // The baseline from a health report sent after the arm has been running a while (the
@@ -897,8 +901,9 @@ pub fn sync_1khz_bus_load(bus: BusUnderTest, max_missed_fraction: f64) {
     let causes: Vec<&str> = log.lines().filter(|l| l.contains("missed cycle")).collect();
     assert!(
         miss as f64 <= max_missed_fraction * cycles as f64,
-        "{miss} missed cycles reported by the driver in {cycles}:\n{}",
-        causes.join("\n")
+        "{miss} missed cycles reported by the driver in {cycles}:\n{}{}",
+        causes.join("\n"),
+        rig.context()
     );
     let d = rig.wait_health(Duration::from_secs(5), "holding", |s, d| {
         s == HealthState::Running && d.contains("holding")
