@@ -28,6 +28,16 @@ impl Virtual {
 impl Drop for Virtual {
     fn drop(&mut self) {
         let _ = set_virtual_link(&self.prefix(), "vcan0", true);
+        // The buses' nodes go first: the domain segment is only removed once no node of the
+        // pipeline is alive (left to the fields' drop order, the pipeline went first and the
+        // segment stayed in /dev/shm after every run).
+        self.nodes.borrow_mut().clear();
+        let cfg = self.tp.load().config;
+        let _ = transport::cleanup::remove_domain_if_unused(&cfg.pipeline);
+        if !std::thread::panicking() {
+            let left = self.tp.residue();
+            assert!(left.is_empty(), "iceoryx2 files left behind: {left:?}");
+        }
     }
 }
 
