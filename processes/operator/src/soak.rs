@@ -1503,6 +1503,14 @@ impl Injector<'_> {
             p.insert("service_prefix".into(), toml::Value::String(tag.clone()));
             p.insert("iox_prefix".into(), toml::Value::String(format!("{tag}_")));
         })?;
+        // No supervisor owns that pipeline: its iceoryx2 domain segment goes when the check
+        // ends, whichever way (it stayed in /dev/shm after every soak run).
+        let _domain = DomainRemoval(
+            transport::LoadedConfig::load(&replay_cfg)
+                .with_context(|| format!("{}", replay_cfg.display()))?
+                .config
+                .pipeline,
+        );
         let recorder = std::env::current_exe()?
             .parent()
             .context("this binary's folder")?
@@ -1760,6 +1768,18 @@ fn fill(path: &Path) -> anyhow::Result<u64> {
     }
     let _ = f.sync_all();
     Ok(n)
+}
+
+/// Removes the iceoryx2 domain segment of the pipeline when dropped, once none of its nodes
+/// is alive (as the supervisor does for the pipelines it runs).
+struct DomainRemoval(transport::config::PipelineSection);
+
+impl Drop for DomainRemoval {
+    fn drop(&mut self) {
+        if let Err(e) = transport::cleanup::remove_domain_if_unused(&self.0) {
+            tracing::warn!("soak: the replay pipeline's shared memory is left behind: {e}");
+        }
+    }
 }
 
 /// Offsets of the middle of every chunk record's body of at least 1 KiB, in file order
