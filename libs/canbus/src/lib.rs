@@ -99,7 +99,8 @@ pub struct BusStats {
     pub rx_error_frames: u64,
     /// Frames not sent (link down, transmit queue full).
     pub tx_dropped: u64,
-    /// Frames lost on reception (virtual bus: batches overwritten in the receive buffer).
+    /// Frames lost on reception: SocketCAN, frames the kernel dropped for a full receive
+    /// buffer; virtual bus, batches overwritten in the receive buffer.
     pub rx_lost: u64,
     /// Times the link went down.
     pub link_downs: u64,

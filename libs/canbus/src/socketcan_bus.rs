@@ -12,7 +12,9 @@
 //! hands them out from memory. Frames carry the kernel's reception time
 //! (`SO_TIMESTAMPNS`, `CLOCK_REALTIME`), so a frame read late in a batch still has the
 //! time it arrived. The receive buffer is enlarged (1 MiB with `CAP_NET_ADMIN`), so that a
-//! reader that is late by several 1 kHz cycles loses nothing.
+//! reader that is late by several 1 kHz cycles loses nothing; what the kernel still drops for
+//! a full buffer is counted in [`BusStats::rx_lost`] (the socket's drop counter,
+//! `SO_MEMINFO`, read when the statistics are asked for).
 //!
 //! Link handling: when the kernel reports the interface down (`ENETDOWN` on the socket, or
 //! `IFF_UP` or the carrier gone in `/sys/class/net/<if>/`, checked every
@@ -57,6 +59,8 @@ pub struct SocketCanBus {
     tx: Vec<libc::can_frame>,
     /// Events read from the socket, not handed out yet.
     rx: VecDeque<Event>,
+    /// Frames that the sockets closed before the present one lost (their drop counters).
+    lost_before: u64,
 }
 
 /// Sets an integer socket option.
@@ -154,6 +158,7 @@ impl SocketCanBus {
             stats: BusStats::default(),
             tx: Vec::with_capacity(BATCH),
             rx: VecDeque::with_capacity(BATCH),
+            lost_before: 0,
         };
         match bus.open_socket() {
             Ok(()) => bus.link = LinkState::Up,
@@ -271,9 +276,35 @@ impl SocketCanBus {
             self.stats.link_downs += 1;
             tracing::warn!(interface = %self.iface, "CAN interface went down");
         }
+        self.lost_before += self.socket_drops();
         self.socket = None;
         self.link = LinkState::Down;
         self.next_link_check = Instant::now() + self.link_poll;
+    }
+
+    /// Frames the kernel dropped for the present socket (its receive buffer full): the
+    /// `SK_MEMINFO_DROPS` entry of `SO_MEMINFO`; 0 without a socket.
+    fn socket_drops(&self) -> u64 {
+        let Some(socket) = &self.socket else {
+            return 0;
+        };
+        let mut info = [0u32; libc::SK_MEMINFO_DROPS as usize + 1];
+        let mut len = std::mem::size_of_val(&info) as libc::socklen_t;
+        // SAFETY: `info` is writable for `len` bytes, and the kernel writes at most that.
+        let r = unsafe {
+            libc::getsockopt(
+                socket.as_raw_fd(),
+                libc::SOL_SOCKET,
+                libc::SO_MEMINFO,
+                info.as_mut_ptr().cast(),
+                &mut len,
+            )
+        };
+        if r == 0 && len as usize >= std::mem::size_of_val(&info) {
+            u64::from(info[libc::SK_MEMINFO_DROPS as usize])
+        } else {
+            0
+        }
     }
 
     fn io_err(&self, operation: &'static str, source: io::Error) -> BusError {
@@ -452,6 +483,9 @@ impl CanBus for SocketCanBus {
     }
 
     fn stats(&self) -> BusStats {
-        self.stats
+        BusStats {
+            rx_lost: self.lost_before + self.socket_drops(),
+            ..self.stats
+        }
     }
 }

@@ -67,6 +67,9 @@ impl common::Harness for Vcan {
     fn inject_error(&self, bus: &mut SocketCanBus, e: &ErrorFrame) {
         bus.inject_error_frame(e).unwrap();
     }
+    fn frames_per_lost(&self, _flushed: usize) -> usize {
+        1
+    }
 }
 
 #[test]
@@ -92,4 +95,9 @@ fn link_down_and_up() {
 #[test]
 fn burst_arrives_complete() {
     common::burst_arrives_complete(&Vcan::new());
+}
+
+#[test]
+fn an_overrun_is_counted() {
+    common::an_overrun_is_counted(&Vcan::new());
 }

@@ -63,6 +63,9 @@ impl common::Harness for Virtual {
     fn inject_error(&self, bus: &mut VirtualBus, e: &ErrorFrame) {
         bus.inject_error_frame(e).unwrap();
     }
+    fn frames_per_lost(&self, flushed: usize) -> usize {
+        flushed
+    }
 }
 
 #[test]
@@ -88,4 +91,9 @@ fn link_down_and_up() {
 #[test]
 fn burst_arrives_complete() {
     common::burst_arrives_complete(&Virtual::new("vbburst"));
+}
+
+#[test]
+fn an_overrun_is_counted() {
+    common::an_overrun_is_counted(&Virtual::new("vboverrun"));
 }

@@ -251,6 +251,8 @@ fn main() -> anyhow::Result<()> {
     }
     let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
     let mut next_heartbeat = Instant::now();
+    // Frames the bus lost on reception, as last logged.
+    let mut reported_lost = 0u64;
     // The pipeline inputs are checked at most once per millisecond, not on every wake-up
     // of the loop (a 1 kHz cycle wakes it several times).
     let mut next_input = Instant::now();
@@ -326,7 +328,16 @@ fn main() -> anyhow::Result<()> {
         if now >= next_heartbeat {
             next_heartbeat = now + heartbeat_period;
             let (state, detail) = driver.health(now);
-            rt.set_state(state, &detail);
+            let lost = bus.stats().rx_lost;
+            if lost > reported_lost {
+                tracing::warn!(
+                    "CAN: {} frame(s) lost on reception ({lost} in all): the receive buffer \
+                     overflowed before the loop read it",
+                    lost - reported_lost
+                );
+                reported_lost = lost;
+            }
+            rt.set_state(state, &format!("{detail} lost={lost}"));
             rt.heartbeat().context("heartbeat")?;
             trajectories.drain_wakeups();
             operator.drain_wakeups();

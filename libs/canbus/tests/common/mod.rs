@@ -18,6 +18,9 @@ pub trait Harness {
     fn set_link(&self, up: bool);
     /// Puts an error frame on the bus through `bus`.
     fn inject_error(&self, bus: &mut Self::Bus, e: &ErrorFrame);
+    /// Frames one unit of [`canbus::BusStats::rx_lost`] stands for when the sender flushed
+    /// every `flushed` frames (SocketCAN counts frames, the virtual bus batches).
+    fn frames_per_lost(&self, flushed: usize) -> usize;
 }
 
 /// Receives until `pred` matches an event, failing after `timeout` with `what`.
@@ -202,4 +205,57 @@ pub fn burst_arrives_complete<H: Harness>(h: &H) {
     assert_eq!(got.len(), n as usize, "frames lost");
     assert!(got.windows(2).all(|w| w[1] == w[0] + 1), "out of order");
     assert_eq!(b.stats().rx_lost, 0);
+}
+
+/// A receiver that stops reading while far more frames arrive than its buffer holds loses
+/// the overflow and counts it: what it still reads is in order, and read + lost is what
+/// was sent.
+pub fn an_overrun_is_counted<H: Harness>(h: &H) {
+    let mut a = h.open();
+    let mut b = h.open();
+    const FLUSH: usize = 20;
+    // The virtual bus keeps 256 batches; the SocketCAN buffer holds a few thousand frames.
+    let n = 12_000u32;
+    let mut got = Vec::new();
+    for i in 0..n {
+        a.send(&frame(0x181, &i.to_le_bytes())).unwrap();
+        if (i as usize + 1).is_multiple_of(FLUSH) {
+            a.flush().unwrap();
+        }
+        // The receiver reads the first batch, as a running loop does, then stalls.
+        if i as usize + 1 == FLUSH {
+            while got.len() < FLUSH {
+                let e = recv_until(&mut b, Duration::from_secs(5), "the first batch", |e| {
+                    matches!(e, Event::Frame { .. })
+                });
+                if let Event::Frame { frame, .. } = e {
+                    got.push(u32::from_le_bytes(frame.data[..4].try_into().unwrap()));
+                }
+            }
+            assert_eq!(b.stats().rx_lost, 0);
+        }
+    }
+    a.flush().unwrap();
+    assert_eq!(a.stats().tx_dropped, 0, "the sender lost frames");
+    let mut quiet = Instant::now();
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while quiet.elapsed() < Duration::from_millis(300) && Instant::now() < deadline {
+        if let Some(Event::Frame { frame, .. }) = b.recv(Duration::from_millis(50)).unwrap() {
+            got.push(u32::from_le_bytes(frame.data[..4].try_into().unwrap()));
+            quiet = Instant::now();
+        }
+    }
+    let lost = b.stats().rx_lost as usize;
+    assert!(
+        lost > 0,
+        "no loss counted with {} of {n} frames read",
+        got.len()
+    );
+    assert!(got.windows(2).all(|w| w[1] > w[0]), "out of order");
+    assert_eq!(
+        got.len() + lost * h.frames_per_lost(FLUSH),
+        n as usize,
+        "{} frames read, {lost} lost",
+        got.len()
+    );
 }

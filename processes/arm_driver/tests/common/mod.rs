@@ -909,6 +909,8 @@ pub fn sync_1khz_bus_load(bus: BusUnderTest, max_missed_fraction: f64) {
         s == HealthState::Running && d.contains("holding")
     });
     assert!(d.contains("rej=0"), "{d}");
+    // The driver read every frame the bus brought it.
+    assert_eq!(rig.counter("lost"), 0, "{d}");
 }
 
 /// An error frame (bus-off) quick-stops the drives and is reported; operator reset
