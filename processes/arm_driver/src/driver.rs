@@ -428,6 +428,13 @@ impl Driver {
     /// When [`Driver::poll`] next has something to do.
     pub fn next_deadline(&self) -> Instant {
         let mut t = self.sync.next_due();
+        if !self.link_up {
+            // Only the SYNC grid runs while the link is down ([`Driver::poll`]); the
+            // bring-ups restarted at the outage wait for the link. Their deadline, in the
+            // past, made the loop spin without sleeping for the whole outage (at SCHED_FIFO,
+            // a whole CPU: 1.6 million passes a second in a soak run).
+            return t;
+        }
         for n in &self.nodes {
             if let Some(d) = n.sdo.deadline() {
                 t = t.min(d);

@@ -440,6 +440,13 @@ fn bus_errors_and_link_down_up() {
     let sent_before = r.sent.len();
     r.run(Duration::from_millis(300));
     assert_eq!(r.sent.len(), sent_before, "nothing sent while down");
+    // Meanwhile the loop sleeps until the next SYNC slot, no earlier.
+    let next = r.driver.next_deadline();
+    assert!(
+        next > r.t && next <= r.t + Duration::from_millis(4),
+        "next deadline {:?} from now while the link is down",
+        next.checked_duration_since(r.t)
+    );
     assert!(
         r.sim
             .drives()
