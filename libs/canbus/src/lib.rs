@@ -280,6 +280,28 @@ pub fn lock_memory() -> std::io::Result<MemoryLock> {
     }
 }
 
+/// Warns about frames a bus lost on reception as their count grows: fed the bus's
+/// [`BusStats::rx_lost`] at each health report, it logs how many were lost since the last
+/// warning (a lost frame otherwise looks like a drive that did not answer).
+#[derive(Debug, Default)]
+pub struct LossLog {
+    reported: u64,
+}
+
+impl LossLog {
+    /// Takes the bus's total `rx_lost`; warns when it grew.
+    pub fn update(&mut self, rx_lost: u64) {
+        if rx_lost > self.reported {
+            tracing::warn!(
+                "CAN: {} frame(s) lost on reception ({rx_lost} in all): the receive buffer \
+                 overflowed before the loop read it",
+                rx_lost - self.reported
+            );
+            self.reported = rx_lost;
+        }
+    }
+}
+
 /// [`lock_memory`] when `enabled` (the processes' `lock_memory` key), with the outcome logged:
 /// a process that cannot lock its memory still runs, with a warning that says why.
 pub fn lock_memory_if(enabled: bool) {

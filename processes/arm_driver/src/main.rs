@@ -251,8 +251,7 @@ fn main() -> anyhow::Result<()> {
     }
     let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
     let mut next_heartbeat = Instant::now();
-    // Frames the bus lost on reception, as last logged.
-    let mut reported_lost = 0u64;
+    let mut losses = canbus::LossLog::default();
     // The pipeline inputs are checked at most once per millisecond, not on every wake-up
     // of the loop (a 1 kHz cycle wakes it several times).
     let mut next_input = Instant::now();
@@ -329,14 +328,7 @@ fn main() -> anyhow::Result<()> {
             next_heartbeat = now + heartbeat_period;
             let (state, detail) = driver.health(now);
             let lost = bus.stats().rx_lost;
-            if lost > reported_lost {
-                tracing::warn!(
-                    "CAN: {} frame(s) lost on reception ({lost} in all): the receive buffer \
-                     overflowed before the loop read it",
-                    lost - reported_lost
-                );
-                reported_lost = lost;
-            }
+            losses.update(lost);
             rt.set_state(state, &format!("{detail} lost={lost}"));
             rt.heartbeat().context("heartbeat")?;
             trajectories.drain_wakeups();

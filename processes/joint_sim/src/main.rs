@@ -166,8 +166,7 @@ fn main() -> anyhow::Result<()> {
     rt.set_state(HealthState::Running, "");
     let heartbeat_period = rt.config().config.pipeline.heartbeat_period();
     let mut next_heartbeat = Instant::now();
-    // Frames the bus lost on reception, as last logged.
-    let mut reported_lost = 0u64;
+    let mut losses = canbus::LossLog::default();
     // Fault injection commands are read every few ms, not on every wake-up: a 1 kHz cycle
     // wakes the loop at least twice.
     let mut next_control = Instant::now();
@@ -206,15 +205,7 @@ fn main() -> anyhow::Result<()> {
                 .filter(|d| d.power_state().is_enabled())
                 .count();
             let stats = bus.stats();
-            if stats.rx_lost > reported_lost {
-                tracing::warn!(
-                    "CAN: {} frame(s) lost on reception ({} in all): the receive buffer \
-                     overflowed before the loop read it",
-                    stats.rx_lost - reported_lost,
-                    stats.rx_lost
-                );
-                reported_lost = stats.rx_lost;
-            }
+            losses.update(stats.rx_lost);
             rt.set_state(
                 HealthState::Running,
                 &format!(

@@ -23,6 +23,11 @@ pub trait Harness {
     fn frames_per_lost(&self, flushed: usize) -> usize;
 }
 
+/// The counter a test frame carries in its first four bytes.
+fn counter_of(frame: &CanFrame) -> u32 {
+    u32::from_le_bytes(frame.data[..4].try_into().unwrap())
+}
+
 /// Receives until `pred` matches an event, failing after `timeout` with `what`.
 pub fn recv_until(
     bus: &mut impl CanBus,
@@ -190,7 +195,7 @@ pub fn burst_arrives_complete<H: Harness>(h: &H) {
             // The receiver keeps up as a driver loop would.
             while let Some(e) = b.recv(Duration::ZERO).unwrap() {
                 if let Event::Frame { frame, .. } = e {
-                    got.push(u32::from_le_bytes(frame.data[..4].try_into().unwrap()));
+                    got.push(counter_of(&frame));
                 }
             }
         }
@@ -199,7 +204,7 @@ pub fn burst_arrives_complete<H: Harness>(h: &H) {
     let deadline = Instant::now() + Duration::from_secs(10);
     while got.len() < n as usize && Instant::now() < deadline {
         if let Some(Event::Frame { frame, .. }) = b.recv(Duration::from_millis(50)).unwrap() {
-            got.push(u32::from_le_bytes(frame.data[..4].try_into().unwrap()));
+            got.push(counter_of(&frame));
         }
     }
     assert_eq!(got.len(), n as usize, "frames lost");
@@ -229,7 +234,7 @@ pub fn an_overrun_is_counted<H: Harness>(h: &H) {
                     matches!(e, Event::Frame { .. })
                 });
                 if let Event::Frame { frame, .. } = e {
-                    got.push(u32::from_le_bytes(frame.data[..4].try_into().unwrap()));
+                    got.push(counter_of(&frame));
                 }
             }
             assert_eq!(b.stats().rx_lost, 0);
@@ -241,7 +246,7 @@ pub fn an_overrun_is_counted<H: Harness>(h: &H) {
     let deadline = Instant::now() + Duration::from_secs(20);
     while quiet.elapsed() < Duration::from_millis(300) && Instant::now() < deadline {
         if let Some(Event::Frame { frame, .. }) = b.recv(Duration::from_millis(50)).unwrap() {
-            got.push(u32::from_le_bytes(frame.data[..4].try_into().unwrap()));
+            got.push(counter_of(&frame));
             quiet = Instant::now();
         }
     }
