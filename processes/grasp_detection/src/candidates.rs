@@ -807,6 +807,16 @@ pub fn detect_oriented(
                     };
                     let q_gpd = scorer.score(&cs);
                     let contacts = [c0, c1];
+                    // The hand closes symmetrically about its centre: centre it between the
+                    // contacts, not between the extremes. The extremes are the outermost
+                    // points, and on a fused map one of them is often a convex edge's bulge on
+                    // one side only (a can's or a box's top rim seen from one side, 2-5 mm
+                    // out), which put the centre that far off the true object and squeezed
+                    // the finger on the other side that much deeper into it. The shift stays
+                    // within `clearance`, where the finger lanes were checked free; the
+                    // opening stays the extremes' (`width`).
+                    let shift = (0.5 * (c0 + c1.coords).coords - p.coords).dot(&closing) - yc;
+                    let yc = yc + shift.clamp(-clr, clr);
                     let cand = Candidate {
                         position: Point3::from((contacts[0].coords + contacts[1].coords) / 2.0),
                         approach,
