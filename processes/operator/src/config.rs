@@ -216,7 +216,7 @@ impl Default for ExplorationSection {
             views: 10,
             order: ExplorationOrder::Nbv,
             seed: 1,
-            min_views: 3,
+            min_views: 5,
             distance_m: 0.45,
             cap_half_angle_deg: 55.0,
             cap_axis: [0.0, 0.0, 1.0],
@@ -519,7 +519,7 @@ mod tests {
     fn exploration_order_seed_and_min_views() {
         let c = parse("").unwrap();
         assert_eq!(c.exploration.order, ExplorationOrder::Nbv);
-        assert_eq!(c.exploration.min_views, 3);
+        assert_eq!(c.exploration.min_views, 5);
         let c = parse("[exploration]\norder = \"random\"\nseed = 7\nmin_views = 0\n").unwrap();
         assert_eq!(c.exploration.order, ExplorationOrder::Random);
         assert_eq!(c.exploration.seed, 7);

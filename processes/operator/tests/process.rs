@@ -86,6 +86,7 @@ state_hz = 50.0
 config = "{}"
 [exploration]
 views = 3
+min_views = 3
 distance_m = 0.4
 cap_half_angle_deg = 40.0
 settle_ms = 10
