@@ -62,6 +62,11 @@ pub struct Candidate {
     /// Centre of the palm's inner face (fingers start here and extend `hand_depth` along
     /// `approach`), with the open hand centred on the contacts.
     pub base: Point3<f64>,
+    /// Where the hand search placed `base` before centring it between the contacts: centred
+    /// between the object's extremes (at most `clearance` from `base` along `closing`). The
+    /// frame of the learned classifier's grasp image, whose model was trained on hands
+    /// placed there ([`Candidate::image_pose`]).
+    pub image_base: Point3<f64>,
     /// Opening needed: distance between the contacts along `closing`, m.
     pub width: f64,
     /// Where the fingers touch the surface: for each contact region, its in-cone point nearest
@@ -816,6 +821,7 @@ pub fn detect_oriented(
                     // within `clearance`, where the finger lanes were checked free; the
                     // opening stays the extremes' (`width`).
                     let shift = (0.5 * (c0 + c1.coords).coords - p.coords).dot(&closing) - yc;
+                    let image_base = p + approach * (h.t - hd) + closing * yc;
                     let yc = yc + shift.clamp(-clr, clr);
                     let cand = Candidate {
                         position: Point3::from((contacts[0].coords + contacts[1].coords) / 2.0),
@@ -823,6 +829,7 @@ pub fn detect_oriented(
                         closing,
                         hand_axis: a,
                         base: p + approach * (h.t - hd) + closing * yc,
+                        image_base,
                         width,
                         contacts,
                         stats: cs,

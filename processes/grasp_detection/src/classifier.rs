@@ -432,7 +432,7 @@ impl Scoring {
             );
             let mut s = CnnScratch::default();
             for c in candidates.iter_mut() {
-                c.q_gpd = f64::from(cnn.score_hand(&enc, &HandPose::from(&*c), &mut s));
+                c.q_gpd = f64::from(cnn.score_hand(&enc, &c.image_pose(), &mut s));
             }
         }
         candidates.sort_by(|x, y| y.q_gpd.total_cmp(&x.q_gpd));

@@ -74,6 +74,16 @@ pub struct HandPose {
     pub hand_axis: Vector3<f64>,
 }
 
+impl Candidate {
+    /// The hand pose the learned classifier sees: `base` replaced by `image_base`.
+    pub fn image_pose(&self) -> HandPose {
+        HandPose {
+            base: self.image_base,
+            ..HandPose::from(self)
+        }
+    }
+}
+
 impl From<&Candidate> for HandPose {
     fn from(c: &Candidate) -> Self {
         Self {

@@ -503,6 +503,7 @@ pub fn transform_candidate(b_from_a: &Isometry3<f64>, c: &Candidate) -> Candidat
         closing: v(&c.closing),
         hand_axis: v(&c.hand_axis),
         base: p(&c.base),
+        image_base: p(&c.image_base),
         contacts: [p(&c.contacts[0]), p(&c.contacts[1])],
         ..c.clone()
     }

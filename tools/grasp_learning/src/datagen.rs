@@ -220,8 +220,10 @@ pub fn generate_scene(cfg: &GenConfig, scene: u32, split: u8) -> anyhow::Result<
         points: voxelize(&segment, params.voxel_size),
         candidates: cands
             .iter()
+            // The stored pose is the one the classifier encodes (`image_base`); the label
+            // judges the hand where it closes (`base`), below.
             .map(|c| LabelledCandidate {
-                pose: c.into(),
+                pose: c.image_pose(),
                 width: c.width,
                 q_gpd: c.q_gpd,
                 label: false,
@@ -234,13 +236,17 @@ pub fn generate_scene(cfg: &GenConfig, scene: u32, split: u8) -> anyhow::Result<
     let truth = Truth::new(&sc, &mut trng);
     let mut near = Vec::new();
     let mut outcomes = [0usize; 5];
-    for c in &mut record.candidates {
+    for (c, d) in record.candidates.iter_mut().zip(&cands) {
         let opening = cfg
             .hand
             .approach_opening(c.width, cfg.params.preshape_margin);
+        let closes_at = HandPose {
+            base: c.pose.base + (d.base - d.image_base),
+            ..c.pose
+        };
         let o = truth.label(
             &cfg.hand,
-            &c.pose,
+            &closes_at,
             opening,
             target,
             cfg.params.friction_cone_deg,
