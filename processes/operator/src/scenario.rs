@@ -136,12 +136,21 @@ impl Pipeline {
     pub(crate) fn pid(&self) -> i32 {
         self.child.id() as i32
     }
+
+    /// The supervisor's exit status once it has ended (it stops the pipeline when a
+    /// critical process fails for good).
+    pub(crate) fn exited(&mut self) -> Option<std::process::ExitStatus> {
+        self.child.try_wait().ok().flatten()
+    }
 }
 
 impl Drop for Pipeline {
     fn drop(&mut self) {
         let pid = nix::unistd::Pid::from_raw(self.child.id() as i32);
-        let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+        // An ended supervisor was reaped: its pid may belong to another process by now.
+        if self.exited().is_none() {
+            let _ = nix::sys::signal::kill(pid, nix::sys::signal::Signal::SIGTERM);
+        }
         let deadline = Instant::now() + Duration::from_secs(15);
         loop {
             match self.child.try_wait() {
@@ -429,15 +438,21 @@ pub(crate) fn start_instance(o: &InstanceOptions<'_>) -> anyhow::Result<Instance
 /// A drive stop the arm driver latched while the pipeline started (its heartbeat watch on a
 /// busy machine) is what an operator clears with `reset`: so does this, twice at most, 5 s
 /// apart, and says so. Returns the resets sent.
-pub(crate) fn wait_healthy(inst: &Instance, stage: Duration) -> anyhow::Result<u32> {
+pub(crate) fn wait_healthy(inst: &mut Instance, stage: Duration) -> anyhow::Result<u32> {
     const MAX_RESETS: u32 = 2;
-    let (addr, log) = (inst.addr, &inst.log);
+    let (addr, log) = (inst.addr, inst.log.clone());
     let started = Instant::now();
     let mut next_note = started + Duration::from_secs(15);
     let mut api_up: Option<Instant> = None;
     let (mut resets, mut last_reset) = (0u32, None::<Instant>);
     loop {
         interrupted()?;
+        if let Some(st) = inst.pipeline.exited() {
+            bail!(
+                "the supervisor ended ({st}) before the pipeline came up; see {}",
+                log.display()
+            );
+        }
         if let Ok(v) = status(addr) {
             let up = *api_up.get_or_insert_with(Instant::now);
             let health = v["health"].as_array().cloned().unwrap_or_default();
@@ -601,7 +616,7 @@ fn run_pipeline(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result
         .map_err(|e| anyhow::anyhow!("setting up the grasp judge: {e}"))?;
 
     // 1.-2. The private configuration and the pipeline.
-    let inst = start_instance(&InstanceOptions {
+    let mut inst = start_instance(&InstanceOptions {
         kind: "scenario",
         config_dir: &s.config_dir,
         scene: scene_path,
@@ -642,7 +657,7 @@ fn run_pipeline(scene_path: &Path, target: &str, s: &Settings) -> anyhow::Result
         pipeline: format!("scenario-{}", inst.tag),
         recording: None,
     };
-    outcome.arm_resets = wait_healthy(&inst, stage)?;
+    outcome.arm_resets = wait_healthy(&mut inst, stage)?;
 
     let pipeline_cfg = transport::LoadedConfig::load(&cfg.join("pipeline.toml"))?;
     let node = transport::create_node(

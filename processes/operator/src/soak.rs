@@ -370,7 +370,7 @@ pub fn run(s: &Settings) -> anyhow::Result<Report> {
     std::fs::create_dir_all(&sock_dir)?;
     let sim_sock = sock_dir.join("joint_sim.sock");
     let sim_sock2 = sim_sock.clone();
-    let inst = start_instance(&InstanceOptions {
+    let mut inst = start_instance(&InstanceOptions {
         kind: "soak",
         config_dir: &s.config_dir,
         scene: &s.scene,
@@ -389,7 +389,7 @@ pub fn run(s: &Settings) -> anyhow::Result<Report> {
             })
         },
     })?;
-    wait_healthy(&inst, Duration::from_secs(300))?;
+    wait_healthy(&mut inst, Duration::from_secs(300))?;
     let pipeline_cfg = transport::LoadedConfig::load(&inst.cfg.join("pipeline.toml"))?;
     let control = pipeline_cfg.config.pipeline.control_socket_path();
     let can = CanLink::from_config(&inst.cfg.join("arm_driver.toml"), &inst.tag)?;
