@@ -13,8 +13,8 @@
 use anyhow::{Context, bail};
 use fusion::config::FusionConfig;
 use fusion::engine::{DepthInput, Engine, LabelInput};
-use fusion::math::{Pinhole, Rigid, Sphere};
-use fusion::tsdf::{DepthView, LabelView, TsdfMap};
+use fusion::math::Sphere;
+use fusion::tsdf::TsdfMap;
 use shared_types::{DepthFrame, LabelFrame, OperatorCommand, OperatorCommandKind};
 use std::collections::BTreeMap;
 
@@ -90,34 +90,17 @@ fn main() -> anyhow::Result<()> {
             "/depth" => {
                 let f: Box<DepthFrame> = rebuild(&msg.data)?;
                 depth_count += 1;
-                let Some(pose) = Rigid::from_pose(&f.world_from_camera) else {
-                    continue;
-                };
-                let view = DepthView {
-                    depth: f.depth(),
-                    width: f.width as usize,
-                    height: f.height as usize,
-                    depth_scale_m: f.depth_scale_m,
-                    intrinsics: Pinhole::from_message(&f.intrinsics),
-                    world_from_camera: pose,
-                    sequence: f.header.sequence,
-                    stamp_ns: f.header.stamp_ns,
-                };
-                engine.on_depth(&DepthInput { view }, now_ms, &mut |map, o| report(map, o));
+                match DepthInput::from_message(&f) {
+                    Ok(input) => engine.on_depth(&input, now_ms, &mut |map, o| report(map, o)),
+                    Err(e) => eprintln!("depth frame {} skipped: {e}", f.header.sequence),
+                }
             }
             "/labels" => {
                 let f: Box<LabelFrame> = rebuild(&msg.data)?;
-                let input = LabelInput {
-                    depth_sequence: f.depth_sequence,
-                    stamp_ns: f.header.stamp_ns,
-                    view: LabelView {
-                        labels: f.label_image(),
-                        width: f.width as usize,
-                        height: f.height as usize,
-                        intrinsics: Pinhole::from_message(&f.intrinsics),
-                    },
-                };
-                engine.on_labels(&input, now_ms, &mut |map, o| report(map, o));
+                match LabelInput::from_message(&f) {
+                    Ok(input) => engine.on_labels(&input, now_ms, &mut |map, o| report(map, o)),
+                    Err(e) => eprintln!("label frame {} skipped: {e}", f.header.sequence),
+                }
             }
             "/operator_commands" => {
                 let c: Box<OperatorCommand> = rebuild(&msg.data)?;

@@ -25,6 +25,7 @@ use serde::Deserialize;
 
 use crate::math::{Pinhole, Rigid};
 use crate::tsdf::{DepthView, FrameError, FrameStats, LabelView, TsdfMap};
+use shared_types::{DepthFrame, LabelFrame, MAX_DEPTH_PIXELS};
 
 /// Parameters of the pairing (`[sync]` of `config/fusion.toml`).
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -58,6 +59,31 @@ pub struct DepthInput<'a> {
     pub view: DepthView<'a>,
 }
 
+impl<'a> DepthInput<'a> {
+    /// The input of a `DepthFrame` message, checked (image size, pose, intrinsics).
+    pub fn from_message(f: &'a DepthFrame) -> Result<Self, String> {
+        f.validate()?;
+        let pose = Rigid::from_pose(&f.world_from_camera)
+            .ok_or("world_from_camera is not a valid pose")?;
+        let k = Pinhole::from_message(&f.intrinsics);
+        if !k.is_usable() {
+            return Err(format!("unusable intrinsics {:?}", f.intrinsics));
+        }
+        Ok(Self {
+            view: DepthView {
+                depth: f.depth(),
+                width: f.width as usize,
+                height: f.height as usize,
+                depth_scale_m: f.depth_scale_m,
+                intrinsics: k,
+                world_from_camera: pose,
+                sequence: f.header.sequence,
+                stamp_ns: f.header.stamp_ns,
+            },
+        })
+    }
+}
+
 /// A label frame as received.
 #[derive(Debug, Clone, Copy)]
 pub struct LabelInput<'a> {
@@ -67,6 +93,33 @@ pub struct LabelInput<'a> {
     pub stamp_ns: u64,
     /// The label image.
     pub view: LabelView<'a>,
+}
+
+impl<'a> LabelInput<'a> {
+    /// The input of a `LabelFrame` message, checked (image size, intrinsics).
+    pub fn from_message(f: &'a LabelFrame) -> Result<Self, String> {
+        let n = f.width as usize * f.height as usize;
+        if n == 0 || n > MAX_DEPTH_PIXELS {
+            return Err(format!(
+                "label image {}x{} outside the capacity",
+                f.width, f.height
+            ));
+        }
+        let k = Pinhole::from_message(&f.intrinsics);
+        if !k.is_usable() {
+            return Err(format!("unusable intrinsics {:?}", f.intrinsics));
+        }
+        Ok(Self {
+            depth_sequence: f.depth_sequence,
+            stamp_ns: f.header.stamp_ns,
+            view: LabelView {
+                labels: f.label_image(),
+                width: f.width as usize,
+                height: f.height as usize,
+                intrinsics: k,
+            },
+        })
+    }
 }
 
 /// What one transaction was.

@@ -13,18 +13,18 @@ use anyhow::{Context, bail};
 use clap::{Parser, Subcommand};
 use fusion::config::{FusionConfig, PoolMode, RecoverPolicy};
 use fusion::engine::{DepthInput, Engine, LabelInput, Outcome};
-use fusion::math::{Aabb, Pinhole, Rigid, Sphere};
+use fusion::math::{Aabb, Sphere};
 use fusion::mesh::{Mesh, MeshRegion, MeshScratch, extract};
 use fusion::pool::{Pool, PoolError};
 use fusion::surface::{Point, PointQuery, query_points};
-use fusion::tsdf::{DepthView, LabelView, MapParams, SegmentScratch, TsdfMap};
+use fusion::tsdf::{DepthView, MapParams, SegmentScratch, TsdfMap};
 use shared_types::map_service::{
     self as protocol, BlocksRequest, MapResponseHeader, MeshRequest, MeshTriangle, PointsRequest,
     SurfacePoint,
 };
 use shared_types::{
-    DepthFrame, FrameId, HealthState, LabelFrame, MAX_BLOCKS_PER_BATCH, MAX_DEPTH_PIXELS,
-    OperatorCommand, OperatorCommandKind, SegmentInfo, SegmentTable, VoxelBlockBatch,
+    DepthFrame, FrameId, HealthState, LabelFrame, MAX_BLOCKS_PER_BATCH, OperatorCommand,
+    OperatorCommandKind, SegmentInfo, SegmentTable, VoxelBlockBatch,
 };
 use transport::{Flow, Input, Publisher, Runtime};
 
@@ -353,50 +353,6 @@ fn publish_blocks(
     Ok(())
 }
 
-fn depth_view(f: &DepthFrame) -> Result<DepthView<'_>, String> {
-    f.validate()?;
-    let pose =
-        Rigid::from_pose(&f.world_from_camera).ok_or("world_from_camera is not a valid pose")?;
-    let k = Pinhole::from_message(&f.intrinsics);
-    if !k.is_usable() {
-        return Err(format!("unusable intrinsics {:?}", f.intrinsics));
-    }
-    Ok(DepthView {
-        depth: f.depth(),
-        width: f.width as usize,
-        height: f.height as usize,
-        depth_scale_m: f.depth_scale_m,
-        intrinsics: k,
-        world_from_camera: pose,
-        sequence: f.header.sequence,
-        stamp_ns: f.header.stamp_ns,
-    })
-}
-
-fn label_input(f: &LabelFrame) -> Result<LabelInput<'_>, String> {
-    let n = f.width as usize * f.height as usize;
-    if n == 0 || n > MAX_DEPTH_PIXELS {
-        return Err(format!(
-            "label image {}x{} outside the capacity",
-            f.width, f.height
-        ));
-    }
-    let k = Pinhole::from_message(&f.intrinsics);
-    if !k.is_usable() {
-        return Err(format!("unusable intrinsics {:?}", f.intrinsics));
-    }
-    Ok(LabelInput {
-        depth_sequence: f.depth_sequence,
-        stamp_ns: f.header.stamp_ns,
-        view: LabelView {
-            labels: f.label_image(),
-            width: f.width as usize,
-            height: f.height as usize,
-            intrinsics: k,
-        },
-    })
-}
-
 fn run_process(config: &FusionConfig, config_path: &Path, args: &RunArgs) -> anyhow::Result<()> {
     let params = config
         .validate()
@@ -479,7 +435,7 @@ fn run_process(config: &FusionConfig, config_path: &Path, args: &RunArgs) -> any
             }
         };
         while let Some(s) = label_sub.receive()? {
-            match label_input(s.payload()) {
+            match LabelInput::from_message(s.payload()) {
                 Ok(input) => engine.on_labels(&input, now_ms, &mut done),
                 Err(e) => {
                     rt.count_error();
@@ -488,8 +444,8 @@ fn run_process(config: &FusionConfig, config_path: &Path, args: &RunArgs) -> any
             }
         }
         while let Some(s) = depth_sub.receive()? {
-            match depth_view(s.payload()) {
-                Ok(view) => engine.on_depth(&DepthInput { view }, now_ms, &mut done),
+            match DepthInput::from_message(s.payload()) {
+                Ok(input) => engine.on_depth(&input, now_ms, &mut done),
                 Err(e) => {
                     rt.count_error();
                     tracing::warn!("depth frame {} ignored: {e}", s.payload().header.sequence);
