@@ -67,7 +67,8 @@ pub struct Candidate {
     /// frame of the learned classifier's grasp image, whose model was trained on hands
     /// placed there ([`Candidate::image_pose`]).
     pub image_base: Point3<f64>,
-    /// Opening needed: distance between the contacts along `closing`, m.
+    /// Opening needed: the object's extent along `closing` between the fingers (its extreme
+    /// points in the hand's reach), m; at least the contacts' separation.
     pub width: f64,
     /// Where the fingers touch the surface: for each contact region, its in-cone point nearest
     /// to the centroid of its in-cone points (a point of the downsampled cloud).
@@ -820,15 +821,15 @@ pub fn detect_oriented(
                     // the finger on the other side that much deeper into it. The shift stays
                     // within `clearance`, where the finger lanes were checked free; the
                     // opening stays the extremes' (`width`).
-                    let shift = (0.5 * (c0 + c1.coords).coords - p.coords).dot(&closing) - yc;
+                    let position = Point3::from((c0.coords + c1.coords) / 2.0);
                     let image_base = p + approach * (h.t - hd) + closing * yc;
-                    let yc = yc + shift.clamp(-clr, clr);
+                    let shift = ((position - p).dot(&closing) - yc).clamp(-clr, clr);
                     let cand = Candidate {
-                        position: Point3::from((contacts[0].coords + contacts[1].coords) / 2.0),
+                        position,
                         approach,
                         closing,
                         hand_axis: a,
-                        base: p + approach * (h.t - hd) + closing * yc,
+                        base: image_base + closing * shift,
                         image_base,
                         width,
                         contacts,
